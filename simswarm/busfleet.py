@@ -45,6 +45,16 @@ from odocal.simswarm import transport as T
 
 log = logging.getLogger(__name__)
 
+#: Read timeout of every agent's serial link on the virtual clock, simulated seconds. A link
+#: wakes when bytes arrive or its read times out; with the hardware default (20 ms) every idle
+#: agent woke at every quantum. The agent's own timeouts are wall-clock, unaffected.
+VIRTUAL_READ_TIMEOUT_S = 1.0
+
+#: Virtual-clock quantum of a fleet on the bus, ms: a running robot's agent wakes about twice
+#: per simulated second (for five telemetry frames) instead of at every 10 ms control period;
+#: replies to the agents' requests still come at once (:mod:`odocal.simswarm.transport`).
+DEFAULT_QUANTUM_MS = 500
+
 
 def sim_url(
     robot_id: str,
@@ -56,6 +66,7 @@ def sim_url(
     flip: float = 0.0,
     fault_seed: int | None = None,
     seed: int | None = None,
+    quantum_ms: int | None = None,
 ) -> str:
     """The ``sim://`` URL of one robot of ``scenario`` (all robots of one call share a fleet)."""
     query = {"scenario": str(scenario), "clock": clock, "speed": repr(float(speed))}
@@ -67,6 +78,8 @@ def sim_url(
         query["fault_seed"] = str(fault_seed)
     if seed is not None:
         query["seed"] = str(seed)
+    if quantum_ms is not None and clock == "virtual":
+        query["quantum_ms"] = str(quantum_ms)
     return f"sim://{robot_id}?{urllib.parse.urlencode(query)}"
 
 
@@ -87,6 +100,12 @@ class BusFleet:
         agents keep up, never ahead of them) or ``realtime`` paced at ``speed`` times the wall
         clock (0 = as fast as possible; at 0 the clock thread can starve the agents' port I/O
         for seconds, so prefer a finite factor).
+    quantum_ms
+        Time quantum of the virtual clock (:data:`DEFAULT_QUANTUM_MS`): robot output reaches
+        the agents, and their read timeouts expire, at multiples of it. Bigger is faster (fewer
+        thread hand-offs per simulated second) and delays what the agents see by up to one
+        quantum of simulated time; robots never wait on their host mid-run, so the runs
+        themselves are unchanged.
     loss, flip
         Per-byte loss / bit-flip probability on every robot's serial line.
     robots
@@ -94,7 +113,8 @@ class BusFleet:
     publish_truth
         Publish ground truth on ``robot/<id>/truth``.
     agent_options
-        Extra keyword arguments of every :class:`~odocal.agent.bridge.Agent`.
+        Extra keyword arguments of every :class:`~odocal.agent.bridge.Agent` (on the virtual
+        clock its link's ``read_timeout_s`` defaults to :data:`VIRTUAL_READ_TIMEOUT_S`).
     """
 
     def __init__(
@@ -109,6 +129,7 @@ class BusFleet:
         flip: float = 0.0,
         fault_seed: int | None = None,
         seed: int | None = None,
+        quantum_ms: int = DEFAULT_QUANTUM_MS,
         robots: Sequence[str] | None = None,
         publish_truth: bool = True,
         agent_options: dict | None = None,
@@ -119,7 +140,7 @@ class BusFleet:
         self.fleet = K.check_chunk(fleet or self.scenario.fleet, "fleet")
         self.keys = K.Keys(self.fleet)
         url_opts = dict(clock=clock, speed=speed, loss=loss, flip=flip, fault_seed=fault_seed,
-                        seed=seed)  # fmt: skip
+                        seed=seed, quantum_ms=quantum_ms)  # fmt: skip
         ids = [t.id for t in self.scenario.robots()]
         chosen = list(robots) if robots else ids
         unknown = sorted(set(chosen) - set(ids))
@@ -127,17 +148,20 @@ class BusFleet:
             raise ValueError(f"robots not in the scenario: {', '.join(unknown)}")
         self.urls = {rid: sim_url(rid, self.scenario_path, **url_opts) for rid in chosen}
         self.host = T.host_for(next(iter(self.urls.values())))
+        options = dict(agent_options or {})
+        if clock == "virtual":
+            link = {"read_timeout_s": VIRTUAL_READ_TIMEOUT_S, **options.get("link_options", {})}
+            options["link_options"] = link
         self.agents = {
             rid: Agent(
-                session, url, fleet=self.fleet, on_run_finished=self._flush_truth_of_run,
-                **(agent_options or {}),
+                session, url, fleet=self.fleet, on_run_finished=self._flush_truth_of_run, **options
             )
             for rid, url in self.urls.items()
-        }  # fmt: skip
+        }
         self.publish_truth = publish_truth
         self._out: queue.Queue[B.BusMessage | None] = queue.Queue()
         self._pubs = BC.BusClient(session, self.fleet, name="simulator")
-        self._truth = {rid: _TruthBuffer(rid) for rid in self.urls}
+        self._truth_seq = dict.fromkeys(self.urls, 0)
         self._thread = threading.Thread(target=self._publish_loop, name="sim-bus", daemon=True)
         self.measurements_published = 0
         self.truth_batches_published = 0
@@ -147,8 +171,6 @@ class BusFleet:
         fleet: F.Fleet = self.host.fleet
         fleet.on_measurement = self._on_measurement
         if self.publish_truth:
-            # one sample per callback: each is attributed to the run in progress at its time
-            fleet.truth_batch = 1
             fleet.on_truth = self._on_truth
         self._thread.start()
         for agent in self.agents.values():
@@ -199,23 +221,24 @@ class BusFleet:
 
     def _on_truth(self, tb: F.TruthBatch) -> None:
         agent = self.agents.get(tb.robot_id)
-        if agent is not None:
-            # off the track (requested, not yet accepted and placed) is not part of the run
-            run_id = agent.current_run_id if tb.track else ""
-            for batch in self._truth[tb.robot_id].add(tb, run_id):
-                self._put_truth(batch)
+        run_id = agent.run_id_for_serial(tb.run_id) if agent is not None else None
+        if run_id is None:
+            log.debug("truth of unknown serial run %d of %s dropped", tb.run_id, tb.robot_id)
+            return
+        seq = self._truth_seq[tb.robot_id]
+        self._truth_seq[tb.robot_id] = seq + 1
+        batch = B.TruthBatch(
+            robot_id=tb.robot_id, run_id=run_id, batch_seq=seq, track=tb.track, t_ms=tb.t_ms,
+            x_mm=tb.x_mm, y_mm=tb.y_mm, theta_rad=tb.theta_rad, t_unix_s=time.time(),
+        )  # fmt: skip
+        self._pubs.publisher(self.keys.truth(tb.robot_id), B.TruthBatch).put(batch)
+        self.truth_batches_published += 1
 
     def _flush_truth_of_run(self, result: B.RunResult) -> None:
         """Agent hook, before it publishes ``result``: the run's truth goes out first."""
-        buf = self._truth.get(result.robot_id)
-        if buf is not None:
-            batch = buf.flush()
-            if batch is not None:
-                self._put_truth(batch)
-
-    def _put_truth(self, batch: B.TruthBatch) -> None:
-        self._pubs.publisher(self.keys.truth(batch.robot_id), B.TruthBatch).put(batch)
-        self.truth_batches_published += 1
+        if self.publish_truth and result.robot_id in self._truth_seq:
+            with self.host.cond:
+                self.host.fleet.flush_truth(result.robot_id)
 
     def _publish_loop(self) -> None:
         while True:
@@ -227,47 +250,6 @@ class BusFleet:
                 self.measurements_published += 1
             except Exception:
                 log.exception("simulator publication failed")
-
-
-class _TruthBuffer:
-    """One robot's true poses, batched per run (at most ``max_samples`` per batch)."""
-
-    def __init__(self, robot_id: str, max_samples: int = 20) -> None:
-        self.robot_id = robot_id
-        self.max_samples = max_samples
-        self.seq = 0
-        self._lock = threading.Lock()
-        self._run_id = ""
-        self._track = ""
-        self._cols: tuple[list, list, list, list] = ([], [], [], [])
-
-    def add(self, tb: F.TruthBatch, run_id: str) -> list[B.TruthBatch]:
-        out = []
-        with self._lock:
-            if self._cols[0] and (run_id != self._run_id or tb.track != self._track):
-                out.append(self._take())
-            if not self._cols[0]:
-                self._run_id, self._track = run_id, tb.track
-            for col, values in zip(
-                self._cols, (tb.t_ms, tb.x_mm, tb.y_mm, tb.theta_rad), strict=True
-            ):
-                col.extend(values)
-            if len(self._cols[0]) >= self.max_samples:
-                out.append(self._take())
-        return out
-
-    def flush(self) -> B.TruthBatch | None:
-        with self._lock:
-            return self._take() if self._cols[0] else None
-
-    def _take(self) -> B.TruthBatch:
-        t, x, y, th = self._cols
-        self._cols = ([], [], [], [])
-        self.seq += 1
-        return B.TruthBatch(
-            robot_id=self.robot_id, run_id=self._run_id, batch_seq=self.seq - 1,
-            track=self._track, t_ms=t, x_mm=x, y_mm=y, theta_rad=th, t_unix_s=time.time(),
-        )  # fmt: skip
 
 
 # --- the `odocal-sim run` subcommand --------------------------------------------------------------
@@ -288,6 +270,13 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     )
     parser.add_argument(
         "--speed", type=_speed, default=1.0, help="real-time factor of --clock realtime, or 'max'"
+    )
+    parser.add_argument(
+        "--quantum-ms",
+        type=int,
+        default=DEFAULT_QUANTUM_MS,
+        help="virtual clock: robot output reaches the agents at multiples of this (default "
+        f"{DEFAULT_QUANTUM_MS}; a multiple of the control period)",
     )
     parser.add_argument("--loss", type=float, default=0.0, help="per-byte loss probability")
     parser.add_argument("--flip", type=float, default=0.0, help="per-byte bit-flip probability")
@@ -332,6 +321,7 @@ def main_run(args: argparse.Namespace) -> int:
             flip=args.flip,
             fault_seed=args.fault_seed,
             seed=args.seed,
+            quantum_ms=args.quantum_ms,
             robots=args.robots.split(",") if args.robots else None,
             publish_truth=not args.no_truth,
         ).start()

@@ -26,11 +26,16 @@ a placement error :math:`N(0, \sigma_{xy})` per axis and :math:`N(0, \sigma_\psi
 
 Ground truth
 ------------
-:attr:`Fleet.on_truth` (optional) receives :class:`TruthBatch` es of true poses every
-``truth_period_ms``. At the end of every successful UMBmark run the operator "measures" the
-real end pose (:attr:`Fleet.measure_delay_s` after the run ended, once the robot has come to
-rest): :class:`Measurement` in the **run frame** (origin at the printed origin, x along
-the nominal start heading of that direction, so a perfect run ends at (0, 0, 0°) both CW and
+:attr:`Fleet.on_truth` (optional) receives :class:`TruthBatch` es of the true poses of every
+robot with a run in progress (accepted, waiting for its button or driving), sampled every
+``truth_period_ms`` and emitted every ``truth_batch`` samples, one batch per robot and run
+(a run's last samples go out with the next block, or at once with :meth:`Fleet.flush_truth`).
+Robots without a run produce none.
+
+At the end of every successful UMBmark run the operator "measures" the real end pose
+(:attr:`Fleet.measure_delay_s` after the run ended, once the robot has come to rest):
+:class:`Measurement` in the **run frame** (origin at the printed origin, x along the nominal
+start heading of that direction, so a perfect run ends at (0, 0, 0°) both CW and
 CCW), with ruler noise :math:`N(0, \sigma_r)` per axis and angle-gauge noise
 :math:`N(0, \sigma_g)` (``noise.ruler_sd_mm``, ``noise.angle_gauge_sd_deg``); it goes to
 :attr:`Fleet.on_measurement` and :attr:`Fleet.measurements`.
@@ -77,9 +82,10 @@ class Measurement(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class TruthBatch(msgspec.Struct, frozen=True, kw_only=True):
-    """True poses of one robot (track frame of the track it stands on; ``track`` "" = none)."""
+    """True poses of one robot during one run (frame of the run's track)."""
 
     robot_id: str
+    run_id: int  # the serial run id
     track: str
     t_ms: list[int]
     x_mm: list[float]
@@ -185,6 +191,7 @@ class Fleet(FirmwareHooks):
         self.step_index = 0
         self.connected = np.zeros(n, dtype=bool)
         self.tx: list[bytearray] = [bytearray() for _ in range(n)]
+        self._tx_ready: set[int] = set()  # robots whose tx holds bytes
         self._rx: dict[int, bytearray] = {}
         self._decoders = [sp.FrameDecoder() for _ in range(n)]
         self._buttons: dict[int, int] = {}
@@ -197,7 +204,10 @@ class Fleet(FirmwareHooks):
         self.on_frame: Callable[[int, sp.RobotMessage, bytes], None] | None = None
         self.truth_every = max(1, round(truth_period_ms / self.control_ms))
         self.truth_batch = truth_batch
-        self._truth_buf: list[tuple[int, np.ndarray]] = []
+        # truth: the current block of samples, (t_ms, poses (n, 3), run ids (n,), tracks (n,))
+        self._truth_buf: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._truth_from = np.zeros(n, dtype=np.intp)  # per robot: first sample not yet emitted
+        self.truth_run = np.full(n, -1, dtype=np.int64)  # serial run id in progress, -1 none
         self.record_event_truth = record_event_truth
         self.event_truth: list[EventTruth] = []
         counts = self.physics.counts()
@@ -221,6 +231,7 @@ class Fleet(FirmwareHooks):
         self.connected[i] = connected
         if not connected:
             self.tx[i].clear()
+            self._tx_ready.discard(i)
 
     def write(self, robot: int | str, data: bytes) -> None:
         """Bytes from the host; handled at the next control step."""
@@ -229,10 +240,16 @@ class Fleet(FirmwareHooks):
 
     def read(self, robot: int | str) -> bytes:
         """Everything the robot sent since the last read."""
-        buf = self.tx[self.robot(robot)]
+        i = self.robot(robot)
+        buf = self.tx[i]
         out = bytes(buf)
         buf.clear()
+        self._tx_ready.discard(i)
         return out
+
+    def tx_pending(self) -> set[int]:
+        """The robots that sent bytes not yet :meth:`read` (do not modify)."""
+        return self._tx_ready
 
     def send(self, robot: int | str, msg: sp.HostMessage) -> None:
         """Convenience: frame and write one host message."""
@@ -244,6 +261,7 @@ class Fleet(FirmwareHooks):
         self.physics.omega[:, i] = 0.0
         self._buttons.pop(i, None)
         self._measure.pop(i, None)
+        self.truth_run[i] = -1
         self.firmware.boot(i, self.step_index, self.physics.counts()[:, i])
         self._flush_output()
 
@@ -261,6 +279,7 @@ class Fleet(FirmwareHooks):
             math.radians(noise.placement_heading_sd_deg),
         )
         self.track_index[i] = k
+        self.truth_run[i] = run.run_id
         ti = self.track_index
         self._track_arg = int(ti[0]) if (ti == ti[0]).all() else ti
         self.start_pose[i] = nominal
@@ -273,6 +292,7 @@ class Fleet(FirmwareHooks):
 
     def run_finished(self, i: int, run: sp.Run, status: int) -> None:
         """Hook: after a completed UMBmark run the operator comes to measure the end pose."""
+        self.truth_run[i] = -1
         if run.procedure == sp.Procedure.UMBMARK and status == sp.RunStatus.OK:
             delay = max(1, round(self.measure_delay_s * 1000 / self.control_ms))
             self._measure[i] = (self.step_index + delay, run)
@@ -420,6 +440,7 @@ class Fleet(FirmwareHooks):
                     frame = sp.encode(msg)
                     if self.connected[i]:
                         buf += frame
+                        self._tx_ready.add(i)
                     if self.on_frame is not None:
                         self.on_frame(i, msg, frame)
             box.clear()
@@ -438,23 +459,57 @@ class Fleet(FirmwareHooks):
                 )
 
     def _sample_truth(self) -> None:
-        ph = self.physics
-        self._truth_buf.append((self.step_index * self.control_ms, ph.pose()))
-        if len(self._truth_buf) < self.truth_batch:
-            return
-        t_ms = [t for t, _ in self._truth_buf]
-        poses = np.stack([p for _, p in self._truth_buf], axis=1)  # (n, k, 3)
-        self._truth_buf = []
-        names = ("circuit", "linear", "umbmark")
-        for i, rid in enumerate(self.firmware.ids):
-            k = int(self.track_index[i])
-            self.on_truth(  # type: ignore[misc]
-                TruthBatch(
-                    robot_id=rid,
-                    track=names[k] if k >= 0 else "",
-                    t_ms=t_ms,
-                    x_mm=poses[i, :, 0].tolist(),
-                    y_mm=poses[i, :, 1].tolist(),
-                    theta_rad=poses[i, :, 2].tolist(),
-                )
+        if not self._truth_buf and not (self.truth_run >= 0).any():
+            return  # nobody is running: nothing to record
+        self._truth_buf.append(
+            (
+                self.step_index * self.control_ms,
+                self.physics.pose(),
+                self.truth_run.copy(),
+                self.track_index.copy(),
             )
+        )
+        if len(self._truth_buf) >= self.truth_batch:
+            self._emit_truth(np.nonzero(self._truth_from < len(self._truth_buf))[0])
+            self._truth_buf = []
+            self._truth_from[:] = 0
+
+    def flush_truth(self, robot: int | str) -> None:
+        """Emit robot's samples of the current block now (its run ended: do not wait)."""
+        if self.on_truth is not None and self._truth_buf:
+            self._emit_truth([self.robot(robot)])
+
+    def _emit_truth(self, robots) -> None:
+        """One :class:`TruthBatch` per robot and run from the block's not yet emitted samples."""
+        buf = self._truth_buf
+        if self.on_truth is None or not buf:
+            return
+        k = len(buf)
+        t_ms = np.array([b[0] for b in buf])
+        poses = np.stack([b[1] for b in buf])  # (k, n, 3)
+        runs = np.stack([b[2] for b in buf])  # (k, n)
+        tracks = np.stack([b[3] for b in buf])
+        names = ("circuit", "linear", "umbmark")
+        for i in robots:
+            j0 = int(self._truth_from[i])
+            self._truth_from[i] = k
+            r = runs[j0:, i]
+            if not (r >= 0).any():
+                continue
+            cut = np.flatnonzero(np.diff(r)) + 1  # where the run id changes
+            for a, b in zip([0, *cut.tolist()], [*cut.tolist(), len(r)], strict=True):
+                if r[a] < 0:
+                    continue
+                p = poses[j0 + a : j0 + b, i]
+                tk = int(tracks[j0 + a, i])
+                self.on_truth(
+                    TruthBatch(
+                        robot_id=self.firmware.ids[i],
+                        run_id=int(r[a]),
+                        track=names[tk] if tk >= 0 else "",
+                        t_ms=t_ms[j0 + a : j0 + b].tolist(),
+                        x_mm=p[:, 0].tolist(),
+                        y_mm=p[:, 1].tolist(),
+                        theta_rad=p[:, 2].tolist(),
+                    )
+                )

@@ -96,9 +96,8 @@ class Serial(SerialBase):
         pass
 
     def cancel_read(self) -> None:
-        if self._host is not None:
-            with self._host.cond:
-                self._host.cond.notify_all()
+        if self._host is not None and self._link is not None:
+            self._host.cancel_read(self._link)
 
     def unplug(self) -> None:
         """Pull this robot's USB cable (the port raises on I/O until reopened after replug)."""

@@ -17,9 +17,18 @@ URL query parameters
     ``realtime`` (default): a background thread advances simulated time paced to the wall
     clock times ``speed``; read timeouts are wall-clock seconds, as with hardware.
     ``virtual``: simulated time advances only while **every** open port of the fleet is blocked
-    in ``read()`` (or polls ``in_waiting`` and finds nothing); read timeouts are *simulated*
-    seconds. Given the same host behaviour this is fully deterministic and runs as fast as the
-    machine allows. A port that is open but never read stalls the fleet.
+    in ``read()`` (or polls ``in_waiting`` twice in a row and finds nothing); read timeouts are
+    *simulated* seconds. Given the same host behaviour this is fully deterministic and runs as
+    fast as the machine allows. A port that is open but never read stalls the fleet.
+``quantum_ms``
+    Virtual clock only: the time quantum (a multiple of the control period; default one
+    control period). Bytes a robot sends of its own accord (telemetry, events) reach the host,
+    and read timeouts expire, at the end of the quantum they fall in: up to one quantum late
+    in simulated time, never early. The reply to a host write is delivered at the control
+    period it is sent in, so request → reply latency is the firmware's, as on a wire. A bigger
+    quantum means fewer hand-offs between the clock and the host threads (temporal
+    decoupling, as in SystemC's quantum keeper); the simulated fleet behind ``odocal-sim
+    run`` uses 500 ms.
 ``speed``
     Real-time factor of the realtime clock; ``max`` = as fast as possible while a robot is
     busy (an idle fleet rests at real-time pace until the host writes, so it does not burn a
@@ -60,7 +69,7 @@ from odocal.simswarm.fleet import Fleet
 FAULT_STREAM = 4
 BOOTLOADER_S = 8.0
 _PARAMS = {"scenario", "seed", "clock", "speed", "loss", "flip", "unplug_at", "replug_at"}
-_PARAMS |= {"fault_seed"}
+_PARAMS |= {"fault_seed", "quantum_ms"}
 
 
 def register() -> None:
@@ -122,6 +131,7 @@ class SimUrl(msgspec.Struct, frozen=True, kw_only=True):
     unplug_at: float | None = None
     replug_at: float | None = None
     fault_seed: int | None = None
+    quantum_ms: int | None = None
 
     @classmethod
     def parse(cls, url: str) -> SimUrl:
@@ -143,7 +153,7 @@ class SimUrl(msgspec.Struct, frozen=True, kw_only=True):
 class _Link:
     """One robot's USB link as seen by the host."""
 
-    def __init__(self, index: int, rng: np.random.Generator) -> None:
+    def __init__(self, index: int, rng: np.random.Generator, lock: threading.RLock) -> None:
         self.index = index
         self.rng = rng
         self.port: object | None = None  # the open protocol_sim.Serial
@@ -153,9 +163,13 @@ class _Link:
         self.replug_at: float | None = None
         self.loss = 0.0
         self.flip = 0.0
+        # virtual clock: this port's reader blocks on its own condition (the host's lock), so
+        # an advance wakes only the readers it satisfies
+        self.wake = threading.Condition(lock)
         self.waiting = False
+        self.polled = False  # the last call was an empty in_waiting poll
         self.need = 0
-        self.deadline = math.inf
+        self.deadline = 0  # control step at which the pending read times out
 
 
 class FleetHost:
@@ -172,6 +186,17 @@ class FleetHost:
         :func:`default_speed`).
     fault_seed
         Seed of the per-robot fault streams (default the scenario seed).
+    quantum_ms
+        Time quantum of the virtual clock (default one control period; module docstring).
+
+    Notes
+    -----
+    The virtual clock has no thread of its own: the last reader to block while every other
+    open port is blocked too drives it (:meth:`_advance_virtual`), stepping the fleet a quantum
+    at a time until some blocked reader has its bytes or its timeout, and wakes only those.
+    One advance therefore costs O(robots) bookkeeping and as many thread hand-offs as readers
+    it satisfies (an earlier design woke every reader at every control period: O(N²) work
+    and N context switches per 10 ms of simulated time).
     """
 
     def __init__(
@@ -180,20 +205,28 @@ class FleetHost:
         clock: str = "realtime",
         speed: float | None = None,
         fault_seed: int | None = None,
+        quantum_ms: int | None = None,
     ) -> None:
         if clock not in ("realtime", "virtual"):
             raise SerialException(f"sim://: clock must be realtime or virtual, got {clock!r}")
         self.fleet = Fleet(scenario)
         self.clock = clock
         self.speed = default_speed(scenario) if speed is None else speed
-        self.cond = threading.Condition()
-        seed = scenario.seed if fault_seed is None else fault_seed
-        self.links = [
-            _Link(
-                i, np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(FAULT_STREAM, i)))
+        control_ms = self.fleet.control_ms
+        q = control_ms if quantum_ms is None else quantum_ms
+        if q <= 0 or q % control_ms:
+            raise SerialException(
+                f"sim://: quantum_ms must be a positive multiple of the control period "
+                f"({control_ms} ms), got {quantum_ms}"
             )
-            for i in range(self.fleet.n)
-        ]
+        self.quantum_steps = q // control_ms
+        self._lock = threading.RLock()
+        self.cond = threading.Condition(self._lock)
+        seed = scenario.seed if fault_seed is None else fault_seed
+        self.links = [_Link(i, fault_rng(seed, i), self._lock) for i in range(self.fleet.n)]
+        self._open = 0  # virtual clock: ports open ...
+        self._waiting = 0  # ... and, of them, readers blocked until the clock moves
+        self._awaiting: dict[_Link, int] = {}  # written to, reply due by this step
         self._thread: threading.Thread | None = None
         self._stop = False
         self.lag_s = 0.0
@@ -216,6 +249,8 @@ class FleetHost:
             if link.port is not None:
                 raise SerialException(f"sim://{url.robot_id}: port busy (already open)")
             link.port = port
+            self._open += 1
+            link.polled = False
             link.loss, link.flip = url.loss, url.flip
             if url.unplug_at is not None:
                 link.unplug_at = url.unplug_at
@@ -231,10 +266,14 @@ class FleetHost:
 
     def detach(self, link: _Link) -> None:
         with self.cond:
-            link.port = None
-            link.waiting = False
+            if link.port is not None:
+                link.port = None
+                self._open -= 1
+            self._awaiting.pop(link, None)
+            self._release(link)
             self.fleet.connect(link.index, False)
             self.cond.notify_all()
+            self._kick()
 
     def set_dtr(self, link: _Link, dtr: bool) -> None:
         with self.cond:
@@ -264,6 +303,7 @@ class FleetHost:
         link.unplug_at = None
         link.to_host.clear()
         self.fleet.connect(link.index, False)
+        self._release(link)
         self.cond.notify_all()
 
     def _schedule(self) -> None:
@@ -280,19 +320,32 @@ class FleetHost:
         with self.cond:
             if not link.plugged:
                 raise SerialException("write failed: device disconnected")
-            self.fleet.write(link.index, corrupt(data, link.rng, link.loss, link.flip))
+            fleet = self.fleet
+            fleet.write(link.index, corrupt(data, link.rng, link.loss, link.flip))
+            if self.quantum_steps > 1:  # the reply is delivered exactly (within one quantum)
+                self._awaiting[link] = fleet.step_index + self.quantum_steps
             self.cond.notify_all()  # a free-running clock resting on an idle fleet wakes up
 
-    def _pump(self) -> None:
-        """Move robot output to the open ports (through the faults); apply scheduled faults."""
+    def _pump(self) -> tuple[list[_Link], bool]:
+        """Move robot output to the open ports (through the faults); apply scheduled faults.
+
+        Returns the links that received bytes and whether a cable changed state.
+        """
         fleet = self.fleet
-        for link in self.links:
+        got = []
+        for i in list(fleet.tx_pending()):
+            link = self.links[i]
             if link.port is not None and link.plugged:
-                data = fleet.read(link.index)
+                data = fleet.read(i)
                 if data:
                     link.to_host += corrupt(data, link.rng, link.loss, link.flip)
+                    got.append(link)
+        changed = False
         if any(lk.unplug_at is not None or lk.replug_at is not None for lk in self.links):
+            plugged = [lk.plugged for lk in self.links]
             self._schedule()
+            changed = plugged != [lk.plugged for lk in self.links]
+        return got, changed
 
     def _take(self, link: _Link, size: int) -> bytes:
         out = bytes(link.to_host[:size])
@@ -303,6 +356,7 @@ class FleetHost:
         """Block like a serial port: ``size`` bytes, or fewer at the timeout."""
         with self.cond:
             if self.clock == "virtual":
+                link.polled = False
                 return self._read_virtual(link, size, timeout)
             end = None if timeout is None else time.monotonic() + timeout
             while True:
@@ -317,46 +371,114 @@ class FleetHost:
             return self._take(link, size)
 
     def in_waiting(self, link: _Link) -> int:
+        """Bytes ready to read. Virtual clock: the first empty poll answers at once (a host
+        that polls then reads blocks only in the read); a second empty poll in a row lets one
+        quantum pass, so a host that only polls still sees time move."""
         with self.cond:
             if not link.plugged:
                 raise SerialException("device disconnected")
             if self.clock == "virtual" and not link.to_host:
-                # polling finds nothing: let one control period pass (lockstep)
-                self._read_virtual(link, 1, self.fleet.control_ms / 1000.0, take=False)
+                if link.polled:
+                    self._read_virtual(link, 1, self.fleet.control_ms / 1000.0, take=False)
+                link.polled = True
             return len(link.to_host)
+
+    def cancel_read(self, link: _Link) -> None:
+        """End a blocked ``read()`` now with what has arrived (pyserial's ``cancel_read``)."""
+        with self.cond:
+            self._release(link)
+            self.cond.notify_all()
+            self._kick()
+
+    # ------------------------------------------------------------------------- virtual clock
+    def _ready(self, link: _Link) -> bool:
+        return (
+            not link.plugged
+            or link.port is None
+            or len(link.to_host) >= link.need
+            or self.fleet.step_index >= link.deadline
+        )
+
+    def _release(self, link: _Link) -> None:
+        """Stop counting ``link``'s reader as blocked and wake it (lock held)."""
+        if link.waiting:
+            link.waiting = False
+            self._waiting -= 1
+            link.wake.notify()
+
+    def _kick(self) -> None:
+        """If every open port now waits, wake one reader to drive the clock (lock held)."""
+        if self._waiting and self._waiting >= self._open:
+            next(lk for lk in self.links if lk.waiting).wake.notify()
 
     def _read_virtual(
         self, link: _Link, size: int, timeout: float | None, take: bool = True
     ) -> bytes:
         fleet = self.fleet
         link.need = size
-        link.deadline = math.inf if timeout is None else fleet.t + timeout
-        link.waiting = True
-        try:
-            while True:
-                if not link.plugged:
-                    raise SerialException("read failed: device disconnected")
-                if len(link.to_host) >= size or link.port is None or fleet.t >= link.deadline:
-                    break
-                ports = [lk for lk in self.links if lk.port is not None]
-                if all(lk.waiting for lk in ports):
-                    self._advance_virtual(ports)
-                    self.cond.notify_all()
-                else:
-                    self.cond.wait()
-        finally:
-            link.waiting = False
+        if timeout is None:
+            link.deadline = 1 << 62
+        else:
+            link.deadline = fleet.step_index + max(
+                0, math.ceil(timeout * 1000 / fleet.control_ms - 1e-9)
+            )
+        if not self._ready(link):
+            link.waiting = True
+            self._waiting += 1
+            try:
+                while link.waiting:
+                    if self._waiting >= self._open:  # everyone else is blocked: drive the clock
+                        self._advance_virtual()
+                    else:
+                        link.wake.wait()
+            finally:
+                self._release(link)
+        if not link.plugged:
+            raise SerialException("read failed: device disconnected")
         return self._take(link, size) if take else b""
 
-    def _advance_virtual(self, ports: list[_Link]) -> None:
-        """Step until a waiting port is satisfied or reaches its deadline."""
+    def _advance_virtual(self, max_steps: int = 100_000) -> None:
+        """Step until a blocked reader is satisfied; release those.
+
+        Steps a quantum at a time, except while a robot owes a reply to a host write (then one
+        control period at a time, so request → reply takes the firmware's own time, as on a
+        wire, while unsolicited output is batched per quantum).
+        """
         fleet = self.fleet
-        for _ in range(100_000):
-            fleet.step(1)
-            self._pump()
-            for lk in ports:
-                if len(lk.to_host) >= lk.need or fleet.t >= lk.deadline or not lk.plugged:
+        waiting = [lk for lk in self.links if lk.waiting]
+        first_deadline = min(lk.deadline for lk in waiting)
+        q = self.quantum_steps
+        awaiting = self._awaiting
+        end = fleet.step_index + max_steps
+        check = any(self._ready(lk) for lk in waiting)
+        while True:
+            if check:
+                ready = [lk for lk in waiting if self._ready(lk)]
+                if ready:
+                    for lk in ready:
+                        self._release(lk)
+                    self.cond.notify_all()  # observers may wait on ``cond`` for fleet.t
                     return
+            k = fleet.step_index
+            if k >= end:
+                self.cond.notify_all()
+                return
+            if awaiting:
+                for lk in [lk for lk, until in awaiting.items() if until <= k]:
+                    del awaiting[lk]  # no reply within a quantum (lost request?)
+            fleet.step(1 if awaiting else q - k % q)
+            got, changed = self._pump()
+            replied = False
+            if awaiting and got:
+                for lk in got:
+                    if awaiting.pop(lk, None) is not None:
+                        replied = True
+            check = (
+                changed
+                or replied
+                or fleet.step_index >= first_deadline
+                or (bool(got) and fleet.step_index % q == 0)
+            )
 
     # ------------------------------------------------------------------------ realtime clock
     def _start_thread(self) -> None:
@@ -419,14 +541,14 @@ def host_for(url: str | SimUrl) -> FleetHost:
     """
     u = SimUrl.parse(url) if isinstance(url, str) else url
     path = resolve_scenario(u.scenario)
-    key = (str(path), u.seed, u.clock, u.speed, u.fault_seed)
+    key = (str(path), u.seed, u.clock, u.speed, u.fault_seed, u.quantum_ms)
     with _HOSTS_LOCK:
         host = _HOSTS.get(key)
         if host is None:
             scn = S.load_scenario(path)
             if u.seed is not None:
                 scn = msgspec.structs.replace(scn, seed=u.seed)
-            host = _HOSTS[key] = FleetHost(scn, u.clock, u.speed, u.fault_seed)
+            host = _HOSTS[key] = FleetHost(scn, u.clock, u.speed, u.fault_seed, u.quantum_ms)
         return host
 
 

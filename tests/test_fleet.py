@@ -79,13 +79,37 @@ def test_truth_stream_batches():
     fleet = Fleet(clones(3), truth_period_ms=50, truth_batch=10)
     batches: list[TruthBatch] = []
     fleet.on_truth = batches.append
-    fleet.send(0, sp.Run(seq=0, run_id=1, procedure=0, direction=0))
+    fleet.advance(0.5)
+    assert batches == []  # nobody runs: no truth
+    fleet.send(0, sp.Run(seq=0, run_id=7, procedure=0, direction=0))
     fleet.advance(2.0)
-    assert len(batches) == 3 * 4  # 40 samples per robot in 2 s, 10 per batch
-    b = [x for x in batches if x.robot_id == "R0"]
-    assert b[0].track == "circuit" and np.all(np.diff(b[0].t_ms) == 50)
+    assert {x.robot_id for x in batches} == {"R0"}  # only the robot with a run
+    b = batches
+    assert [len(x.t_ms) for x in b] == [10, 10, 10, 10]  # 40 samples in 2 s, 10 per batch
+    assert all(x.run_id == 7 and x.track == "circuit" for x in b)
+    assert np.all(np.diff(np.concatenate([x.t_ms for x in b])) == 50)
     xs = np.concatenate([x.x_mm for x in b])
-    assert np.all(np.diff(xs) > 0)  # driving along +x on the first lead-in / straight
+    assert np.all(np.diff(xs[5:]) > 0)  # driving along +x on the first lead-in / straight
+
+
+def test_truth_of_a_run_ends_with_it_and_flushes_on_demand():
+    fleet = Fleet(clones(2), truth_period_ms=50, truth_batch=10)
+    batches: list[TruthBatch] = []
+    fleet.on_truth = batches.append
+    fleet.send(0, sp.Run(seq=0, run_id=3, procedure=1, direction=0, telemetry_period_ms=0))
+    fleet.send(1, sp.Run(seq=0, run_id=4, procedure=1, direction=0, telemetry_period_ms=0))
+    fleet.step(1)  # both accepted
+    assert fleet.run_until(lambda: not fleet.firmware.mode.any(), 60)
+    fleet.flush_truth(0)  # robot 0's last samples at once; robot 1's with the block
+    n0 = sum(len(x.t_ms) for x in batches if x.robot_id == "R0")
+    fleet.advance(1.0)
+    got = {r: [x for x in batches if x.robot_id == r] for r in ("R0", "R1")}
+    assert sum(len(x.t_ms) for x in got["R0"]) == n0  # nothing after its run
+    assert {x.run_id for x in got["R0"]} == {3} and {x.run_id for x in got["R1"]} == {4}
+    t0 = np.concatenate([x.t_ms for x in got["R0"]])
+    t1 = np.concatenate([x.t_ms for x in got["R1"]])
+    assert len(t0) > 100 and abs(len(t0) - len(t1)) <= 1  # about the same run length...
+    assert np.all(np.diff(t0) == 50) and np.all(np.diff(t1) == 50)  # ...every sample once
 
 
 def test_whole_fleet_steps_in_one_vectorised_pass():
