@@ -274,7 +274,9 @@ class BusClient:
         return sub
 
     def subscribe_ordered(
-        self, handlers: dict[str, tuple[type[B.BusMessage], Callable[[Any], None]]]
+        self,
+        handlers: dict[str, tuple[type[B.BusMessage], Callable[[Any], None]]],
+        skip: Callable[[str], bool] | None = None,
     ) -> Any:
         """One subscriber on ``robot/*/*`` dispatching ``{topic: (cls, callback)}``.
 
@@ -282,14 +284,15 @@ class BusClient:
         (say telemetry and result) may hand samples over out of order. Through this single
         subscriber, samples of one publisher session arrive in the order they were published
         (all of a run's publications share one priority): a run's telemetry, events and ground
-        truth before its result.
+        truth before its result. ``skip(topic)`` true: drop that topic's samples undecoded
+        (nobody wants them now).
         """
         safe = {t: (cls, _safe(cb, f"{t} handler")) for t, (cls, cb) in handlers.items()}
 
         def on_sample(sample: zenoh.Sample) -> None:
             topic = str(sample.key_expr).rsplit("/", 1)[-1]
             entry = safe.get(topic)
-            if entry is None:
+            if entry is None or (skip is not None and skip(topic)):
                 return
             msg = decode_sample(self.decoder, sample, entry[0])
             if msg is not None:

@@ -91,7 +91,8 @@ class FleetBus:
                 "measure": (bus.Measurement, self._on_measure),
                 "telemetry": (bus.TelemetryBatch, self._on_telemetry),
                 "truth": (bus.TruthBatch, self._on_truth),
-            }
+            },
+            skip=self._unwanted,
         )
         self.client.serve_params(self._approved)
 
@@ -142,6 +143,12 @@ class FleetBus:
         with self._cond:
             self._measures[msg.run_id] = msg
             self._cond.notify_all()
+
+    def _unwanted(self, topic: str) -> bool:
+        """Bulk topics nobody hooked (no recording): not even decoded."""
+        return (topic == "telemetry" and not self.on_telemetry) or (
+            topic == "truth" and not self.on_truth
+        )
 
     def _on_telemetry(self, msg: bus.TelemetryBatch) -> None:
         for hook in self.on_telemetry:

@@ -105,6 +105,11 @@ class SimFleetProcess:
             cmd, stdout=self.log_file, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
         )
 
+    def terminate(self) -> None:
+        """Ask the simulator to exit (SIGTERM) without waiting; :meth:`stop` waits."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+
     def stop(self, timeout: float = 20.0) -> None:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
@@ -215,6 +220,7 @@ def run_fleet(args) -> int:
         stack.callback(fb.close)
 
         truths: dict[str, dict] = {}
+        sim: SimFleetProcess | None = None
         wanted: list[str] | None = args.robots.split(",") if args.robots else None
         expect = args.expect
         if scenario is not None:
@@ -277,6 +283,10 @@ def run_fleet(args) -> int:
         if rp is not None:
             stack.enter_context(rp)
         results = runner.run()
+        if sim is not None:
+            # every run is done and stored: the simulated fleet is not needed for the outputs
+            # (its idle clock would only compete with them for the CPU)
+            sim.terminate()
         write_results(results, out_dir / "results.json")
         viz.finish(results)
         report = write_report(results, out_dir)

@@ -46,14 +46,21 @@ from odocal.simswarm import transport as T
 log = logging.getLogger(__name__)
 
 #: Read timeout of every agent's serial link on the virtual clock, simulated seconds. A link
-#: wakes when bytes arrive or its read times out; with the hardware default (20 ms) every idle
-#: agent woke at every quantum. The agent's own timeouts are wall-clock, unaffected.
-VIRTUAL_READ_TIMEOUT_S = 1.0
+#: thread wakes when bytes arrive or its read times out; with the hardware default (20 ms)
+#: every idle agent woke at every quantum (100 robots: 185,000 → 85,000 wake-ups in a short
+#: campaign at 5 s). The agent's own timeouts are wall-clock and unaffected; a running
+#: robot's telemetry wakes its agent every quantum anyway.
+VIRTUAL_READ_TIMEOUT_S = 5.0
 
-#: Virtual-clock quantum of a fleet on the bus, ms: a running robot's agent wakes about twice
-#: per simulated second (for five telemetry frames) instead of at every 10 ms control period;
+#: Samples per published ground-truth batch (5 s at the fleet's 50 ms truth period; a run's
+#: last samples are flushed before its result). Small batches of a fast fleet flood the
+#: coordinator's subscriber: 100 robots at 20 samples made 1,500 batches per wall second.
+TRUTH_BATCH = 100
+
+#: Virtual-clock quantum of a fleet on the bus, ms: a running robot's agent wakes once per
+#: simulated second (for ten telemetry frames) instead of at every 10 ms control period;
 #: replies to the agents' requests still come at once (:mod:`odocal.simswarm.transport`).
-DEFAULT_QUANTUM_MS = 500
+DEFAULT_QUANTUM_MS = 1000
 
 
 def sim_url(
@@ -171,6 +178,7 @@ class BusFleet:
         fleet: F.Fleet = self.host.fleet
         fleet.on_measurement = self._on_measurement
         if self.publish_truth:
+            fleet.truth_batch = TRUTH_BATCH
             fleet.on_truth = self._on_truth
         self._thread.start()
         for agent in self.agents.values():
@@ -189,6 +197,10 @@ class BusFleet:
         for agent in self.agents.values():
             agent.close()
         fleet = self.host.fleet
+        log.info(
+            "simulated %.0f s in %d steps; virtual clock %s", fleet.t, fleet.step_index,
+            self.host.stats,
+        )  # fmt: skip
         fleet.on_truth = None
         fleet.on_measurement = None
         self.host.stop()

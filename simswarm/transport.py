@@ -28,7 +28,7 @@ URL query parameters
     period it is sent in, so request → reply latency is the firmware's, as on a wire. A bigger
     quantum means fewer hand-offs between the clock and the host threads (temporal
     decoupling, as in SystemC's quantum keeper); the simulated fleet behind ``odocal-sim
-    run`` uses 500 ms.
+    run`` uses 1 s.
 ``speed``
     Real-time factor of the realtime clock; ``max`` = as fast as possible while a robot is
     busy (an idle fleet rests at real-time pace until the host writes, so it does not burn a
@@ -227,6 +227,8 @@ class FleetHost:
         self._open = 0  # virtual clock: ports open ...
         self._waiting = 0  # ... and, of them, readers blocked until the clock moves
         self._awaiting: dict[_Link, int] = {}  # written to, reply due by this step
+        #: virtual clock: advances, fleet.step calls, readers woken (for benchmarks)
+        self.stats = {"advances": 0, "step_calls": 0, "wakeups": 0, "step_s": 0.0}
         self._thread: threading.Thread | None = None
         self._stop = False
         self.lag_s = 0.0
@@ -404,6 +406,7 @@ class FleetHost:
         if link.waiting:
             link.waiting = False
             self._waiting -= 1
+            self.stats["wakeups"] += 1
             link.wake.notify()
 
     def _kick(self) -> None:
@@ -445,6 +448,7 @@ class FleetHost:
         wire, while unsolicited output is batched per quantum).
         """
         fleet = self.fleet
+        self.stats["advances"] += 1
         waiting = [lk for lk in self.links if lk.waiting]
         first_deadline = min(lk.deadline for lk in waiting)
         q = self.quantum_steps
@@ -466,7 +470,10 @@ class FleetHost:
             if awaiting:
                 for lk in [lk for lk, until in awaiting.items() if until <= k]:
                     del awaiting[lk]  # no reply within a quantum (lost request?)
+            t0 = time.perf_counter()
             fleet.step(1 if awaiting else q - k % q)
+            self.stats["step_s"] += time.perf_counter() - t0
+            self.stats["step_calls"] += 1
             got, changed = self._pump()
             replied = False
             if awaiting and got:
