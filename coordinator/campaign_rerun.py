@@ -53,6 +53,10 @@ class CampaignRerun:
         self._pending: dict[str, tuple[threading.Timer, bus.RunResult]] = {}
 
     def attach(self, fleet_bus) -> None:
+        """Hook the bus (nothing when the recorder is off: telemetry and truth then go
+        undecoded, :meth:`FleetBus._unwanted`)."""
+        if not self.recorder.enabled:
+            return
         fleet_bus.on_telemetry.append(self.on_telemetry)
         fleet_bus.on_truth.append(self.on_truth)
         fleet_bus.on_result.append(lambda msg, _raw: self.on_result(msg))

@@ -195,7 +195,7 @@ class Physics:
         rate = self.omega * self._cpr_2pi
         back = rate < 0
         frac[back] = 1.0 - frac[back]
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", over="ignore"):  # a wheel at (near) rest: age ∞
             age = frac / np.abs(rate)
         return np.minimum(age, max_age, out=age)
 
