@@ -107,6 +107,14 @@ class TypedPublisher:
             self._pub.undeclare()
 
 
+def finalize(query: zenoh.Query) -> None:
+    """End ``query`` now: its querier gets the final response at once instead of when the
+    last Python reference goes (a reference kept by a traceback or a log record would make
+    it wait its whole timeout). Call it in a ``finally`` of every queryable callback."""
+    with contextlib.suppress(Exception):  # already finalised
+        query.drop()
+
+
 def reply(query: zenoh.Query, key: str, msg: B.BusMessage) -> None:
     """Reply ``msg`` on ``key`` (the queryable's own concrete key)."""
     query.reply(key, B.encode(msg), encoding=encoding(msg))
@@ -352,6 +360,12 @@ class BusClient:
         ``None``: no reply, the agent keeps what the robot has)."""
 
         def on_query(query: zenoh.Query) -> None:
+            try:
+                answer(query)
+            finally:
+                finalize(query)
+
+        def answer(query: zenoh.Query) -> None:
             try:
                 robot_id = K.robot_of(str(query.key_expr))
             except K.KeyExprError:

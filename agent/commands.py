@@ -72,6 +72,8 @@ class CommandsMixin:
             BC.reply(query, self.keys.info(self._robot_id or ""), self.info())
         except Exception:
             log.exception("%s: info reply failed", self.port)
+        finally:
+            BC.finalize(query)
 
     def _on_cmd_query(self, query: zenoh.Query) -> None:
         command = "?"
@@ -91,6 +93,8 @@ class CommandsMixin:
                 BC.reply_error(query, reply)
         except Exception:
             log.exception("%s: command reply failed", self.port)
+        finally:
+            BC.finalize(query)
 
     def _error(self, command: str, code: str, reason: str) -> B.CmdReply:
         log.info("%s: %s refused: %s: %s", self._robot_id, command, code, reason)

@@ -267,3 +267,42 @@ def test_agent_survives_a_router_restart() -> None:
         assert proc.terminate() == 0
         bus.close()
         Z.close_session(s)
+
+
+def test_queryables_end_their_queries_even_when_a_reference_outlives_the_callback():
+    """A log record keeping the failed callback's traceback (and so its ``query``) alive must
+    not leave the querier waiting its whole timeout: the callback finalises the query."""
+    import logging
+
+    kept: list[logging.LogRecord] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            kept.append(record)  # exc_info → traceback → the callback's frame → the query
+
+    def provider(_rid: str):
+        raise RuntimeError("store gone")
+
+    handler = Keep()
+    logging.getLogger("odocal.agent.busclient").addHandler(handler)
+    a = Z.open_session(Z.loopback_config())
+    b = Z.open_session(Z.loopback_config(listen=(), connect=Z.listen_locators(a)))
+    bus = BC.BusClient(a, FLEET, name="test-params")
+    try:
+        bus.serve_params(provider)
+        key = BC.BusClient(b, FLEET, name="probe").keys.params("r00")
+        deadline = time.monotonic() + 20.0
+        while True:  # until the queryable is known to b (no route: an empty answer at once)
+            t0 = time.monotonic()
+            replies = list(b.get(key, timeout=10.0))
+            if kept or t0 > deadline:
+                break
+        elapsed = time.monotonic() - t0
+        assert kept and kept[-1].exc_info is not None  # the provider failed and was logged
+        assert replies == []  # no answer, as documented...
+        assert elapsed < 5.0  # ...and at once, not after the 10 s timeout
+    finally:
+        logging.getLogger("odocal.agent.busclient").removeHandler(handler)
+        bus.close()
+        Z.close_session(b)
+        Z.close_session(a)
