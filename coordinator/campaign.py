@@ -35,6 +35,11 @@ from odocal.schemas.serial_protocol import quantize_params
 
 log = logging.getLogger(__name__)
 
+#: How often a run may be refused because its robot's cable or agent is away (``no_agent``,
+#: ``disconnected``) without that counting as an attempt (each wait is bounded by the
+#: runner's reconnect timeout).
+AWAY_LIMIT = 10
+
 
 class RobotFailed(RuntimeError):
     """A robot cannot finish the campaign; the message is the reason recorded."""
@@ -256,7 +261,9 @@ class CampaignRunner:
     def _do_run(self, spec: RunSpec, slot: TrackSlot) -> None:
         rid, run_id = spec.robot_id, spec.run_id
         reason = ""
-        for attempt in range(1, self.cfg.max_attempts + 1):
+        attempt = away = 0
+        while attempt < self.cfg.max_attempts:
+            attempt += 1
             if not self.bus.wait_alive(rid, self.reconnect_timeout_s):
                 raise RobotFailed(f"agent not on the bus for {self.reconnect_timeout_s:.0f} s")
             self.operator.place(spec, slot)
@@ -275,11 +282,19 @@ class CampaignRunner:
             reply = self.bus.run(rid, cmd)
             if reply.status != "accepted":
                 reason = f"run refused ({reply.code}): {reply.reason}"
-                if reply.code in ("disconnected", "no_agent"):
-                    # the robot's cable or its agent is away: wait for it before the next try
+                if reply.code in ("disconnected", "no_agent") and away < AWAY_LIMIT:
+                    # the robot's cable or its agent is away: the run never started, so this
+                    # is no attempt; wait for it (bounded by the reconnect timeout, and at most
+                    # AWAY_LIMIT times for a robot that keeps flapping)
+                    away += 1
+                    attempt -= 1
                     self.store.abort_run(run_id, reason)
-                    log.warning("%s attempt %d: %s", run_id, attempt, reason)
-                    self._wait_reachable(rid, self.reconnect_timeout_s)
+                    log.warning("%s: %s; waiting for it to come back", run_id, reason)
+                    if not self._wait_reachable(rid, self.reconnect_timeout_s):
+                        if self._stop.is_set():
+                            raise RobotFailed("campaign aborted")
+                        raise RobotFailed(f"{run_id}: {reason}, and not back within "
+                                          f"{self.reconnect_timeout_s:.0f} s")  # fmt: skip
                     continue
                 if reply.code in ("busy", "timeout"):
                     # the robot may be running an earlier attempt we never heard accepted
