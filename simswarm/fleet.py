@@ -122,17 +122,6 @@ def tracks_from_scenario(scenario: S.Scenario, scales: tuple[float, float, float
     ]
 
 
-_BULK_EVENTS = (sp.EventKind.TICK, sp.EventKind.SEGMENT_END)
-
-
-def is_urgent(msg: sp.RobotMessage) -> bool:
-    """Whether a host acts on ``msg`` at once: everything but telemetry, segments and tick /
-    segment-end events (the bulk a host only collects)."""
-    if isinstance(msg, sp.Telemetry | sp.Segment):
-        return False
-    return not (isinstance(msg, sp.Event) and msg.kind in _BULK_EVENTS)
-
-
 class Fleet(FirmwareHooks):
     """Every robot of a scenario, simulated together.
 
@@ -203,7 +192,6 @@ class Fleet(FirmwareHooks):
         self.connected = np.zeros(n, dtype=bool)
         self.tx: list[bytearray] = [bytearray() for _ in range(n)]
         self._tx_ready: set[int] = set()  # robots whose tx holds bytes
-        self._urgent: set[int] = set()  # ... of which something a host acts on at once
         self._rx: dict[int, bytearray] = {}
         self._decoders = [sp.FrameDecoder() for _ in range(n)]
         self._buttons: dict[int, int] = {}
@@ -257,11 +245,6 @@ class Fleet(FirmwareHooks):
         out = bytes(buf)
         buf.clear()
         self._tx_ready.discard(i)
-        return out
-
-    def take_urgent(self) -> set[int]:
-        """Robots that sent something urgent (:func:`is_urgent`) since the last call; clears."""
-        out, self._urgent = self._urgent, set()
         return out
 
     def tx_pending(self) -> set[int]:
@@ -458,8 +441,6 @@ class Fleet(FirmwareHooks):
                     if self.connected[i]:
                         buf += frame
                         self._tx_ready.add(i)
-                        if is_urgent(msg):
-                            self._urgent.add(i)
                     if self.on_frame is not None:
                         self.on_frame(i, msg, frame)
             box.clear()

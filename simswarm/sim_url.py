@@ -19,12 +19,11 @@ URL query parameters
     fast as the machine allows. A port that is open but never read stalls the fleet.
 ``quantum_ms``
     Virtual clock only: the time quantum (a multiple of the control period; default one
-    control period). Bulk output a robot sends of its own accord (telemetry, segments, ticks)
-    reaches the host, and read timeouts expire, at the end of the quantum they fall in: up to
-    one quantum late in simulated time, never early. The reply to a host write, and what a
-    host acts on (run start/end/abort, result, hello, errors), is delivered at the control
-    period it is sent in, so request → reply latency is the firmware's, as on a wire. A bigger
-    quantum means fewer hand-offs between the clock and the host threads (temporal
+    control period). Bytes a robot sends of its own accord (telemetry, events, results) reach
+    the host, and read timeouts expire, at the end of the quantum they fall in: up to one
+    quantum late in simulated time, never early. The reply to a host write is delivered at the
+    control period it is sent in, so request → reply latency is the firmware's, as on a wire.
+    A bigger quantum means fewer hand-offs between the clock and the host threads (temporal
     decoupling, as in SystemC's quantum keeper); the simulated fleet behind ``odocal-sim
     run`` uses 1 s.
 ``speed``

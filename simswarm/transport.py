@@ -337,12 +337,9 @@ class FleetHost:
     def _advance_virtual(self, max_steps: int = 100_000) -> None:
         """Step until a blocked reader is satisfied; release those.
 
-        Steps one control period at a time. At quantum boundaries (and when a read times out)
-        every robot's output moves to its port and every satisfied reader is released; in
-        between only *urgent* output moves — a robot's reply to a host write (its first output
-        after the write) and what the firmware sends of its own accord that a host acts on
-        (:meth:`Fleet.take_urgent`: run start/end/abort, result, hello, errors) — and only
-        those readers wake. Bulk output (telemetry, segments, ticks) waits for the boundary.
+        Steps a quantum at a time, except while a robot owes a reply to a host write (then one
+        control period at a time, so request → reply takes the firmware's own time, as on a
+        wire, while unsolicited output is batched per quantum).
         """
         fleet = self.fleet
         self.stats["advances"] += 1
@@ -351,9 +348,15 @@ class FleetHost:
         q = self.quantum_steps
         awaiting = self._awaiting
         end = fleet.step_index + max_steps
-        if self._release_ready(waiting):
-            return
+        check = any(self._ready(lk) for lk in waiting)
         while True:
+            if check:
+                ready = [lk for lk in waiting if self._ready(lk)]
+                if ready:
+                    for lk in ready:
+                        self._release(lk)
+                    self.cond.notify_all()  # observers may wait on ``cond`` for fleet.t
+                    return
             k = fleet.step_index
             if k >= end:
                 self.cond.notify_all()
@@ -362,42 +365,21 @@ class FleetHost:
                 for lk in [lk for lk, until in awaiting.items() if until <= k]:
                     del awaiting[lk]  # no reply within a quantum (lost request?)
             t0 = time.perf_counter()
-            fleet.step(1)
+            fleet.step(1 if awaiting else q - k % q)
             self.stats["step_s"] += time.perf_counter() - t0
             self.stats["step_calls"] += 1
-            k += 1
-            urgent = fleet.take_urgent()
-            if k % q == 0 or k >= first_deadline:
-                got, _ = self._pump()
+            got, changed = self._pump()
+            replied = False
+            if awaiting and got:
                 for lk in got:
-                    awaiting.pop(lk, None)
-                if self._release_ready(waiting):
-                    return
-                continue
-            pending = fleet.tx_pending()
-            if awaiting:
-                urgent |= {lk.index for lk in awaiting if lk.index in pending}
-            if not urgent:
-                continue
-            moved = []
-            for i in urgent:
-                lk = self.links[i]
-                awaiting.pop(lk, None)
-                if i in pending and lk.port is not None and lk.plugged:
-                    lk.to_host += corrupt(fleet.read(i), lk.rng, lk.loss, lk.flip)
-                    moved.append(lk)
-            if self._release_ready(moved):
-                return
-
-    def _release_ready(self, links: list[_Link]) -> bool:
-        """Release the satisfied readers among ``links``; whether any reader of them is
-        released now (or already was during this advance, e.g. by an unplug)."""
-        ready = [lk for lk in links if not lk.waiting or self._ready(lk)]
-        for lk in ready:
-            self._release(lk)
-        if ready:
-            self.cond.notify_all()  # observers may wait on ``cond`` for fleet.t
-        return bool(ready)
+                    if awaiting.pop(lk, None) is not None:
+                        replied = True
+            check = (
+                changed
+                or replied
+                or fleet.step_index >= first_deadline
+                or (bool(got) and fleet.step_index % q == 0)
+            )
 
     # ------------------------------------------------------------------------ realtime clock
     def _start_thread(self) -> None:

@@ -88,28 +88,25 @@ def test_same_scenario_and_seed_give_byte_identical_serial_output(scenario):
     assert session(scenario, seed=22) != first
 
 
-def test_quantum_batches_bulk_output_and_keeps_replies_and_run_events_exact(scenario):
+def test_quantum_batches_unsolicited_output_and_keeps_replies_exact(scenario):
     port = serial.serial_for_url(url(scenario, quantum_ms=1000), timeout=30.0)
     fleet = port.fleet_host.fleet
     dec = sp.FrameDecoder()
     port.write(sp.encode(sp.Run(seq=1, run_id=9, procedure=1, direction=0)))
     written = fleet.step_index
-    got = read_until(port, dec, lambda m: isinstance(m, sp.Accept))
+    read_until(port, dec, lambda m: isinstance(m, sp.Accept))
     assert fleet.step_index - written <= 1  # the reply at the control period it was sent in
-    returns: list[tuple[int, list]] = [(fleet.step_index, got)]
-    while not any(isinstance(m, sp.Result) for _, ms in returns for m in ms):
+    batches: list[tuple[int, list]] = []
+    while not any(isinstance(m, sp.Result) for _, ms in batches for m in ms):
         msgs = dec.feed(port.read(1) + port.read(port.in_waiting))
-        returns.append((fleet.step_index, msgs))
-    telemetry = [
-        (k, ms) for k, ms in returns if ms and all(isinstance(m, sp.Telemetry) for m in ms)
-    ]
-    assert len(telemetry) >= 5  # a ~9 s run: telemetry arrives in batches...
-    assert all(k % 100 == 0 and len(ms) >= 8 for k, ms in telemetry)  # ...at 1 s boundaries
-    events = [(k, m) for k, ms in returns for m in ms if isinstance(m, sp.Event)]
-    start = next((k, m) for k, m in events if m.kind == sp.EventKind.RUN_START)
-    end = next((k, m) for k, m in events if m.kind == sp.EventKind.RUN_END)
-    for k, m in (start, end):  # robot clock = 10 ms per step since boot (step 0)
-        assert k == m.t_ms // 10 + 1, (k, m)  # delivered the period they were sent, not later
+        if msgs:
+            batches.append((fleet.step_index, msgs))
+    assert len(batches) >= 5  # a ~9 s run: its output arrives in batches...
+    assert all(k % 100 == 0 for k, _ in batches)  # ...at 1 s boundaries
+    assert sum(isinstance(m, sp.Telemetry) for _, ms in batches for m in ms) >= 8 * len(batches)
+    end = next(m for _, ms in batches for m in ms if isinstance(m, sp.Event) and m.kind == 3)
+    k_end = next(k for k, ms in batches if any(m is end for m in ms))
+    assert 0 <= k_end - end.t_ms // 10 <= 100  # up to one quantum late, never early
     port.close()
 
 
