@@ -44,29 +44,21 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from tests_support import SCENARIO_TWO  # the e2e pair, plus robot C below
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 FLEET = "e2e"
 
-SCENARIO = """
-seed = 11
-fleet = "e2e"
-[[robot]]
-id = "A"
-wheel_radius_left_mm = 16.21
-wheel_radius_right_mm = 16.27
-half_wheelbase_mm = 42.95
-[[robot]]
-id = "B"
-wheel_radius_left_mm = 16.30
-wheel_radius_right_mm = 16.22
-half_wheelbase_mm = 42.80
-[[robot]]
+SCENARIO = (
+    SCENARIO_TWO
+    + """[[robot]]
 id = "C"
 wheel_radius_left_mm = 16.18
 wheel_radius_right_mm = 16.24
 half_wheelbase_mm = 42.70
 """
+)
 
 #: The shortest campaign that calibrates: 1 linear test, 1 one-lap UMBmark run per direction,
 #: 1 circuit per direction, and the post-calibration tests (9 runs per robot).
