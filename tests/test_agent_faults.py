@@ -13,6 +13,7 @@ from odocal.agent import busclient as BC
 from odocal.agent import zsession as Z
 from odocal.agent.bridge import Agent
 from odocal.schemas import bus as B
+from odocal.schemas import serial_protocol as sp
 from odocal.simswarm import transport
 
 
@@ -96,12 +97,22 @@ def test_unplug_mid_run_reports_aborted_then_reconnects() -> None:
         rig.run("before")
         before = wait_for(rig.results, lambda r: r.run_id == "before")
         assert before.status == "completed"
-        rig.run("cut", procedure="circuit")
-        wait_for(rig.events, lambda e: e.run_id == "cut" and e.kind == "tick")
         host = transport.host_for(url)
-        host.unplug(rig.robot)
+        ticks = []
+
+        def pull_at_second_tick(i: int, msg, _frame: bytes) -> None:
+            # inside the simulation step: the cable comes out at a known point of the run,
+            # however fast the virtual clock runs past the bus's view of it
+            if isinstance(msg, sp.Event) and msg.kind == sp.EventKind.TICK:
+                ticks.append(msg)
+                if len(ticks) == 2:
+                    host.unplug(rig.robot)
+
+        host.fleet.on_frame = pull_at_second_tick
+        rig.run("cut", procedure="circuit")
         cut = wait_for(rig.results, lambda r: r.run_id == "cut", 10)
         assert (cut.status, cut.abort_reason) == ("aborted", "link_lost")
+        host.fleet.on_frame = None
         assert len(cut.ticks) >= 1  # the partial data is kept
         wait_for(rig.events, lambda e: e.kind == "link_lost")
         info = rig.bus.info(rig.robot)
