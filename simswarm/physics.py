@@ -56,6 +56,7 @@ from __future__ import annotations
 import math
 
 import msgspec
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -191,13 +192,7 @@ class Physics:
         :math:`(e - \lfloor e \rfloor) / \dot e` forwards, :math:`(\lceil e \rceil - e) /
         (-\dot e)` backwards (the rate changes little within one count: τ ≫ count period).
         """
-        frac = self.enc - np.floor(self.enc)
-        rate = self.omega * self._cpr_2pi
-        back = rate < 0
-        frac[back] = 1.0 - frac[back]
-        with np.errstate(divide="ignore", over="ignore"):  # a wheel at (near) rest: age ∞
-            age = frac / np.abs(rate)
-        return np.minimum(age, max_age, out=age)
+        return _edge_age(self.enc, self.omega, self._cpr_2pi, max_age, np.empty_like(self.enc))
 
     def at_rest(self) -> bool:
         """True when no wheel turns (then :meth:`step` under zero commands changes nothing)."""
@@ -268,17 +263,17 @@ class Physics:
                 -lim,
                 lim,
                 (cfg.slip_accel_gain * 1e-3 / dt) * self.radius,  # per rad/s of dω
-                (cfg.slip_turn_gain / dt) * self._inv_2l,  # per mm of rim difference
+                (cfg.slip_turn_gain / dt) * self._inv_2l,  # per mm of rim difference (0: none)
             )
             self._consts[(dt, k)] = got
         return got
 
     def advance(self, command: NDArray[np.float64], dt: float, k: int) -> None:
-        """``k`` steps of ``dt`` under one held command: :meth:`step` ``k`` times, batched.
+        """``k`` steps of ``dt`` under one held command: :meth:`step` ``k`` times, fused.
 
         The same equations as :meth:`step` for each sub-step (the motor recursion, the
-        mid-point wheel angle, one exact arc per sub-step), evaluated on ``(k, 2, n)`` arrays so
-        the cost is that of about one step; the slip draw is renewed once per call (it changes
+        mid-point wheel angle, one exact arc per sub-step), compiled into one loop over the
+        robots (:func:`_advance_substeps`); the slip draw is renewed once per call (it changes
         every ``slip_length_mm`` of travel, ≫ the few mm of one call).
         """
         if k == 1 or self.config.encoder_glitch_rate > 0:
@@ -287,53 +282,15 @@ class Physics:
             return
         cfg = self.config
         decay, lo, hi, acc_k, yaw_k = self._period_consts(dt, k)
-        target = self._k_motor * command
-        w = np.empty((k + 1, 2, self.n))
-        w[0] = self.omega
-        for j in range(k):
-            dw = target - w[j]
-            dw *= decay
-            np.maximum(dw, lo, out=dw)
-            np.minimum(dw, hi, out=dw)
-            np.add(w[j], dw, out=w[j + 1])
-        self.omega[...] = w[k]
-        if not command.any():  # coasting to rest: snap what is below 1e-6 rad/s to 0
-            self.omega[np.abs(self.omega) < 1e-6] = 0.0
-        dphi = w[1:] + w[:-1]
-        dphi *= 0.5 * dt  # (k, 2, n) mid-point wheel angles
-        sigma = np.abs(w[1:] - w[:-1])
-        sigma *= acc_k
-        sigma += cfg.slip_sd
-        self.enc += dphi.sum(axis=0) * self._cpr_2pi
-        rim = dphi
-        rim *= self.radius
-        if cfg.slip_turn_gain:
-            yaw = np.abs(rim[:, 1] - rim[:, 0])
-            yaw *= yaw_k
-            sigma += yaw[:, None, :]
-        sigma *= self._slip_z
-        sigma *= rim
-        d = rim - sigma  # ground travel per sub-step
-        self.path_mm += d.sum(axis=0)
-        self._slip_travel += np.abs(d).sum(axis=0)
-        redraw = self._slip_travel > cfg.slip_length_mm
-        if redraw.any():
-            self._slip_z[redraw] = self.rng.standard_normal(int(redraw.sum()))
-            self._slip_travel[redraw] -= cfg.slip_length_mm
-        dl, dr = d[:, 0], d[:, 1]
-        s = dl + dr
-        s *= 0.5
-        dth = dr - dl
-        dth *= self._inv_2l
-        u2 = dth * dth
-        u2 *= 0.25
-        chord = s * (1.0 - u2 * (1.0 / 6.0 - u2 * (1.0 / 120.0)))
-        cum = np.cumsum(dth, axis=0)
-        thm = cum - 0.5 * dth
-        thm += self.theta
-        self.x += (chord * np.cos(thm)).sum(axis=0)
-        self.y += (chord * np.sin(thm)).sum(axis=0)
-        self.theta += cum[-1]
+        redraw = _advance_substeps(
+            self.omega, self.enc, self.path_mm, self._slip_travel, self._slip_z, self.q,
+            command, self._k_motor, self.radius, self._cpr_2pi, self._inv_2l,
+            decay, lo, hi, acc_k, cfg.slip_sd, yaw_k, k, dt, cfg.slip_length_mm,
+        )  # fmt: skip
+        if redraw:
+            mask = self._slip_travel > cfg.slip_length_mm
+            self._slip_z[mask] = self.rng.standard_normal(redraw)
+            self._slip_travel[mask] -= cfg.slip_length_mm
         self.t += k * dt
 
     def _glitches(self, passed: IntArray) -> None:
@@ -347,6 +304,96 @@ class Physics:
             # distribute signs over the hit wheels (one sign per glitch)
             per = np.repeat(np.arange(len(idx[0])), hits[idx])
             np.add.at(self._glitch, (idx[0][per], idx[1][per]), signs)
+
+
+# --- compiled inner loops ---------------------------------------------------------------------
+# One pass over the robots in machine code (numba) instead of a few dozen numpy calls on small
+# arrays: at fleet sizes of 10-1,000 the per-call overhead, not the arithmetic, was the cost.
+@numba.njit(cache=True, error_model="numpy")
+def _advance_substeps(
+    omega, enc, path_mm, slip_travel, slip_z, q, command, k_motor, radius, cpr_2pi, inv_2l,
+    decay, lo, hi, acc_k, slip_sd, yaw_k, k, dt, slip_length_mm,
+):  # fmt: skip
+    r"""The loop of :meth:`Physics.advance`: ``k`` sub-steps of every robot, in place.
+
+    Per robot and sub-step :math:`j`, for each wheel: :math:`\omega_{j+1} = \omega_j +
+    \operatorname{clip}((k_m u - \omega_j)(1 - e^{-\Delta t/\tau}), lo, hi)`, the mid-point
+    angle :math:`\Delta\varphi_j = (\omega_j + \omega_{j+1})\Delta t/2`, rim travel
+    :math:`r_j = R\,\Delta\varphi_j`, slip :math:`\sigma_j = \sigma_0 + k_a|\omega_{j+1} -
+    \omega_j| + k_\omega|r_{r,j} - r_{l,j}|`, ground travel :math:`d_j = r_j - \sigma_j z r_j`;
+    then one exact arc of :math:`(d_{l,j}, d_{r,j})` from the pose (sinc by its Taylor series).
+    Encoder, path and slip-travel increments are summed over the sub-steps, then added. With
+    no wheel commanded, speeds below 1e-6 rad/s snap to 0 (coasting to rest). Returns the
+    number of wheels past ``slip_length_mm`` since their last slip draw (the caller redraws).
+    """
+    n = omega.shape[1]
+    coasting = True
+    for i in range(n):
+        if command[0, i] != 0.0 or command[1, i] != 0.0:
+            coasting = False
+            break
+    half_dt = 0.5 * dt
+    redraw = 0
+    for i in range(n):
+        wl, wr = omega[0, i], omega[1, i]
+        tl, tr = k_motor[0, i] * command[0, i], k_motor[1, i] * command[1, i]
+        phi_l = phi_r = d_l = d_r = a_l = a_r = 0.0
+        theta, cum, sx, sy = q[2, i], 0.0, 0.0, 0.0
+        for _ in range(k):
+            wl1 = wl + min(max((tl - wl) * decay, lo[0, i]), hi[0, i])
+            wr1 = wr + min(max((tr - wr) * decay, lo[1, i]), hi[1, i])
+            pl = (wl1 + wl) * half_dt
+            pr = (wr1 + wr) * half_dt
+            phi_l += pl
+            phi_r += pr
+            rl = pl * radius[0, i]
+            rr = pr * radius[1, i]
+            yaw = abs(rr - rl) * yaw_k[i]
+            dl = rl - (abs(wl1 - wl) * acc_k[0, i] + slip_sd + yaw) * slip_z[0, i] * rl
+            dr = rr - (abs(wr1 - wr) * acc_k[1, i] + slip_sd + yaw) * slip_z[1, i] * rr
+            d_l += dl
+            d_r += dr
+            a_l += abs(dl)
+            a_r += abs(dr)
+            s = (dl + dr) * 0.5
+            dth = (dr - dl) * inv_2l[i]
+            u2 = dth * dth * 0.25
+            chord = s * (1.0 - u2 * (1.0 / 6.0 - u2 * (1.0 / 120.0)))
+            cum += dth
+            thm = cum - 0.5 * dth + theta
+            sx += chord * math.cos(thm)
+            sy += chord * math.sin(thm)
+            wl, wr = wl1, wr1
+        if coasting:
+            wl = 0.0 if abs(wl) < 1e-6 else wl
+            wr = 0.0 if abs(wr) < 1e-6 else wr
+        omega[0, i], omega[1, i] = wl, wr
+        enc[0, i] += phi_l * cpr_2pi[i]
+        enc[1, i] += phi_r * cpr_2pi[i]
+        path_mm[0, i] += d_l
+        path_mm[1, i] += d_r
+        slip_travel[0, i] += a_l
+        slip_travel[1, i] += a_r
+        redraw += (slip_travel[0, i] > slip_length_mm) + (slip_travel[1, i] > slip_length_mm)
+        q[0, i] += sx
+        q[1, i] += sy
+        q[2, i] = theta + cum
+    return redraw
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _edge_age(enc, omega, cpr_2pi, max_age, out):
+    """:meth:`Physics.edge_age` into ``out`` (a wheel at rest: ``max_age``; 0/0 stays NaN)."""
+    for wheel in range(2):
+        for i in range(enc.shape[1]):
+            e = enc[wheel, i]
+            frac = e - math.floor(e)
+            rate = omega[wheel, i] * cpr_2pi[i]
+            if rate < 0:
+                frac = 1.0 - frac
+            age = frac / abs(rate)
+            out[wheel, i] = max_age if age > max_age else age
+    return out
 
 
 def physics_from_truths(

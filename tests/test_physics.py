@@ -116,3 +116,49 @@ def test_place_and_rest():
     assert ph.at_rest() and np.allclose(ph.pose()[0], [10.0, 20.0, 0.5])
     drive(ph, [[0.0], [0.0]], 0.1)
     assert ph.at_rest() and np.allclose(ph.pose()[0], [10.0, 20.0, 0.5])
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_fused_substeps_equal_the_single_step_equations(k):
+    """``advance`` (compiled, fused sub-steps) reproduces ``step`` k times, slip and turn
+    gains on, through acceleration, cruise, braking and coasting to rest (the slip draw held:
+    ``step`` redraws every ``slip_length_mm``, ``advance`` once per call)."""
+    rng = np.random.default_rng(7)
+    n, dt = 12, 0.005
+    cfg = {"slip_sd": 0.003, "slip_accel_gain": 0.005, "slip_turn_gain": 0.002}
+    radius = (16.1, 16.3)
+    one = make(n, radius=radius, seed=3, slip_length_mm=1e9, **cfg)
+    fused = make(n, radius=radius, seed=3, slip_length_mm=1e9, **cfg)
+    one.radius *= 1 + 0.01 * rng.standard_normal((2, n))  # every robot its own wheels
+    fused.radius[:] = one.radius
+    fused._max_dw[:] = one._max_dw = one.config.max_wheel_accel_mm_s2 / one.radius
+    names = ("omega", "enc", "path_mm", "_slip_travel", "q")
+
+    def run(commands):
+        for cmd in commands:
+            for _ in range(k):
+                one.step(cmd, dt)
+            fused.advance(cmd, dt, k)
+
+    run([rng.integers(-400, 401, (2, n)).astype(float) for _ in range(60)])
+    for name in names:  # driving: the same arithmetic, rounding apart
+        np.testing.assert_allclose(getattr(fused, name), getattr(one, name), rtol=1e-12, atol=1e-9)
+    run([np.zeros((2, n))] * 200)  # brake and coast until the wheels snap to rest
+    for name in names:  # ``step`` snaps |ω| < 1e-6 rad/s each sub-step, ``advance`` per call
+        np.testing.assert_allclose(getattr(fused, name), getattr(one, name), rtol=0, atol=1e-6)
+    assert fused.at_rest() and one.at_rest()
+    assert fused.t == pytest.approx(one.t)
+
+
+def test_edge_age_is_time_since_the_last_count_boundary():
+    ph = make(3)
+    ph.enc[:] = [[10.25, 3.5, 7.0], [2.75, 0.4, 1.0]]
+    ph.omega[:] = [[2.0, -1.0, 0.0], [1.0, 0.0, -3.0]]
+    rate = ph.omega * ph._cpr_2pi
+    age = ph.edge_age(0.01)
+    frac = ph.enc - np.floor(ph.enc)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        expect = np.where(rate < 0, 1.0 - frac, frac) / np.abs(rate)
+    np.testing.assert_allclose(age, np.minimum(expect, 0.01))
+    assert age[1, 1] == 0.01  # a wheel at rest: the cap
+    assert age[0, 2] != age[0, 2]  # at rest exactly on a boundary: 0/0 stays NaN, as before
