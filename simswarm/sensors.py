@@ -51,11 +51,13 @@ rising-edge distances do not (the seed's Fig. 2 argument). Sampling adds a lag o
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Annotated, NamedTuple
 
 import msgspec
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -206,8 +208,8 @@ class LineSensors:
 
     Notes
     -----
-    The hot path (:meth:`coverage`, :meth:`read`) works on flat arrays of length 5n: the pose
-    transform is one complex multiply, the lookup a tile-map gather and four value gathers
+    The hot path (:meth:`coverage`, :meth:`read`) is one compiled loop over the 5n samples
+    (:func:`_coverage_of_poses`): the pose transform, a tile-map gather and four value gathers
     from one float32 array holding every track's tiles. ``track_index`` is an int (all robots
     on one track) or an (n,) int array; the per-sample constants are cached per (n, value).
     """
@@ -227,6 +229,7 @@ class LineSensors:
         inv_h = 1.0 / self.resolution_mm
         self._zoff = (self._off[:, 0] + 1j * self._off[:, 1]) * inv_h  # grid units
         self._inv_h = inv_h
+        self._zoff_re, self._zoff_im = self._zoff.real.copy(), self._zoff.imag.copy()
         radii = sorted(set(self.geometry.footprint_radius_mm))
         blank = _Raster(
             0.0, 0.0, 1, 1, np.zeros((1, 1), np.intp), np.zeros((1, _TN, _TN), np.float32)
@@ -288,62 +291,23 @@ class LineSensors:
         self._cache[key] = got
         return got
 
-    def _lookup(self, g: FloatArray, consts: tuple) -> FloatArray:
-        """Bilinear lookup; ``g`` (2·5n,) interleaved x, y in grid units (overwritten)."""
-        origin, upper, ntx, map_base = consts
-        g -= origin
-        np.maximum(g, 0.0, out=g)
-        np.minimum(g, upper, out=g)
-        ij = g.astype(np.intp)
-        g -= ij
-        fx, fy = g[0::2], g[1::2]
-        ix, iy = ij[0::2], ij[1::2]
-        t = iy >> _SHIFT
-        t *= ntx
-        t += ix >> _SHIFT
-        t += map_base
-        i = self._slots[t]
-        i *= _TSIZE
-        iy &= TILE - 1
-        iy *= _TN
-        i += iy
-        ix &= TILE - 1
-        i += ix
-        flat = self._flat
-        a = flat[i]
-        v0 = np.subtract(flat[i + 1], a, dtype=np.float64)
-        v0 *= fx
-        v0 += a
-        i += _TN
-        a = flat[i]
-        v1 = np.subtract(flat[i + 1], a, dtype=np.float64)
-        v1 *= fx
-        v1 += a
-        v1 -= v0
-        v1 *= fy
-        v1 += v0
-        return v1
-
     def coverage_at(self, points: ArrayLike, track_index: int | ArrayLike) -> FloatArray:
         """Ink coverage (n, 5) of the footprints at ``points`` (n, 5, 2), track frame."""
         p = np.asarray(points, float)
-        g = p.reshape(-1) * self._inv_h
-        return self._lookup(g, self._consts(p.shape[0], track_index)).reshape(p.shape[:-1])
+        g = np.ascontiguousarray(p.reshape(-1, 2)) * self._inv_h
+        out = np.empty(p.shape[:-1])
+        _coverage_at_points(g, *self._consts(p.shape[0], track_index), self._slots, self._flat,
+                            out.reshape(-1))  # fmt: skip
+        return out
 
     def coverage(self, poses: ArrayLike, track_index: int | ArrayLike) -> FloatArray:
         """Ink coverage (n, 5) for axle poses (n, 3) in the track frame."""
         q = np.asarray(poses, float)
         n = q.shape[0]
-        zoff = self._ztile.get(n)
-        if zoff is None:
-            zoff = self._ztile[n] = np.tile(self._zoff, n)
-        z = np.exp(1j * q[:, 2]).repeat(N_SENSORS)
-        z *= zoff
-        g = z.view(np.float64)  # interleaved x, y of the rotated offsets, grid units
-        axle = q[:, :2].repeat(N_SENSORS, axis=0).reshape(-1)
-        axle *= self._inv_h
-        g += axle
-        return self._lookup(g, self._consts(n, track_index)).reshape(n, N_SENSORS)
+        out = np.empty((n, N_SENSORS))
+        _coverage_of_poses(q, self._zoff_re, self._zoff_im, self._inv_h,
+                           *self._consts(n, track_index), self._slots, self._flat, out)  # fmt: skip
+        return out
 
     def draw_lighting(self, rng: np.random.Generator, n: int) -> Lighting:
         """Per-run ambient offsets and gains (n, 5) for ``n`` robots (draw when a run starts)."""
@@ -365,14 +329,61 @@ class LineSensors:
         Draws exactly ``n * 5`` standard normals from ``rng`` per call.
         """
         v = self.coverage(poses, track_index)
-        v *= lighting.gain
-        v += lighting.offset
         noise = rng.standard_normal(v.shape)
-        noise *= self.response.noise_sd
-        v += noise
-        np.maximum(v, 0.0, out=v)
-        np.minimum(v, 1000.0, out=v)
-        return np.rint(v, out=v)
+        offset, gain = (a if a.shape == v.shape else np.broadcast_to(a, v.shape) for a in lighting)
+        return _respond(v, gain, offset, noise, self.response.noise_sd)
+
+
+# --------------------------------------------------------------------------- compiled loops
+# One pass over the samples in machine code (numba) instead of ~30 numpy calls on arrays of
+# 5n: for fleets of 10-1,000 robots the per-call overhead, not the arithmetic, was the cost.
+@numba.njit(cache=True, inline="always")
+def _bilinear(gx, gy, m, origin, upper, ntx, map_base, slots, flat):
+    """Bilinear interpolation of sample ``m``'s raster at grid coordinates (gx, gy): clamp to
+    the raster, split the cell index into tile (``>> _SHIFT``) and cell (``& (TILE - 1)``),
+    look the tile up in the tile map, interpolate its four float32 nodes in float64."""
+    gx = min(max(gx - origin[2 * m], 0.0), upper[2 * m])
+    gy = min(max(gy - origin[2 * m + 1], 0.0), upper[2 * m + 1])
+    ix, iy = int(gx), int(gy)
+    fx, fy = gx - ix, gy - iy
+    t = (iy >> _SHIFT) * ntx[m] + (ix >> _SHIFT) + map_base[m]
+    i = slots[t] * _TSIZE + (iy & (TILE - 1)) * _TN + (ix & (TILE - 1))
+    a = np.float64(flat[i])
+    v0 = (np.float64(flat[i + 1]) - a) * fx + a
+    a = np.float64(flat[i + _TN])
+    v1 = (np.float64(flat[i + _TN + 1]) - a) * fx + a
+    return (v1 - v0) * fy + v0
+
+
+@numba.njit(cache=True)
+def _coverage_at_points(g, origin, upper, ntx, map_base, slots, flat, out):
+    """Coverage at sample points ``g`` (m, 2), grid units, into ``out`` (m,)."""
+    for m in range(out.size):
+        out[m] = _bilinear(g[m, 0], g[m, 1], m, origin, upper, ntx, map_base, slots, flat)
+
+
+@numba.njit(cache=True)
+def _coverage_of_poses(q, zoff_re, zoff_im, inv_h, origin, upper, ntx, map_base, slots, flat, out):
+    r"""Coverage (n, 5) for axle poses ``q`` (n, 3): sensor ``j`` of robot ``i`` at
+    :math:`(x, y)/h + e^{i\theta} z_j` (``z_j`` its offset in grid units), into ``out``."""
+    for i in range(q.shape[0]):
+        c, s = math.cos(q[i, 2]), math.sin(q[i, 2])
+        ax, ay = q[i, 0] * inv_h, q[i, 1] * inv_h
+        for j in range(out.shape[1]):
+            gx = (c * zoff_re[j] - s * zoff_im[j]) + ax
+            gy = (c * zoff_im[j] + s * zoff_re[j]) + ay
+            m = i * out.shape[1] + j
+            out[i, j] = _bilinear(gx, gy, m, origin, upper, ntx, map_base, slots, flat)
+
+
+@numba.njit(cache=True)
+def _respond(v, gain, offset, noise, noise_sd):
+    """Readings from coverage ``v`` in place: ``rint(clip(gain·v + offset + σ·noise, 0, 1000))``."""
+    for i in range(v.shape[0]):
+        for j in range(v.shape[1]):
+            x = v[i, j] * gain[i, j] + offset[i, j] + noise[i, j] * noise_sd
+            v[i, j] = np.rint(min(max(x, 0.0), 1000.0))
+    return v
 
 
 # -------------------------------------------------------------------------- firmware logic
