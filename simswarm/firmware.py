@@ -38,9 +38,9 @@ or a timeout (three times the expected duration plus 10 s). ``Run`` with ``laps 
 circuit or linear is rejected (bad argument); any message while busy that needs an idle robot
 (``Run``, ``ParamsSet``) is answered with ``Reject(busy)`` / ``Error(bad_state)``.
 
-Cost: every step is a fixed number of numpy operations on arrays of all robots; blocks for
-modes no robot is in are skipped (counted with ``np.bincount``), per-robot Python runs only for
-the few robots with an event this period.
+Cost: every step is one compiled loop over the robots (:mod:`odocal.simswarm.control_loop`);
+blocks for modes no robot is in are skipped (counted with ``np.bincount``), per-robot Python
+runs only for the few robots with an event this period.
 """
 
 from __future__ import annotations
@@ -61,6 +61,15 @@ from odocal.schemas import params as P
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
 from odocal.simswarm import sensors as SN
+from odocal.simswarm.control_loop import (
+    EV_LEG_DONE,
+    EV_LINE_LOST,
+    EV_SETTLED,
+    EV_TICK_LEFT,
+    EV_TICK_RIGHT,
+    EV_TURN_DONE,
+    control_period,
+)
 from odocal.simswarm.eeprom import Eeprom
 from odocal.simswarm.firmware_host import FIRMWARE_VERSION, HostLink
 from odocal.simswarm.physics import MOTOR_MAX
@@ -73,7 +82,6 @@ from odocal.simswarm.procedures import (
     STEER_HEADING,
     STEER_LINE,
     STEER_TURN,
-    V_CRUISE,
     V_LEG,
     Procedures,
     RunContext,
@@ -286,32 +294,22 @@ class Firmware(HostLink, Procedures):
         self.telem_next = np.full(n, NEVER)
         self.crossing_end = np.full(n, -1.0)
         self.uses_ticks = np.zeros(n, dtype=bool)
-        self.counts_now = zi((2, n), dtype=np.int64)
         self.readings = z((n, 5))
         self.t_ms = zi(n, dtype=np.int64)
         self.commands = z((2, n))
-        self._spw = z((2, n))
+        self._events = zi(n, dtype=np.int64)
+        self.counts_now = self.c_prev  # the counts of the last control period
         self._dirty = True
         self._refresh()
+        self._state, self._consts = self._kernel_state(), self._kernel_consts()
 
     def _refresh(self) -> None:
         """Masks of who is in which mode; recomputed only after a transition."""
         self._dirty = False
-        steer, check, vm = self.steer, self.check, self.vmode
-        self._running = self.mode == RUNNING
-        self._n_run = int(np.count_nonzero(self._running))
-        self._sc = np.bincount(steer, minlength=4).tolist()
-        self._cc = np.bincount(check, minlength=4).tolist()
-        self._is_line = steer == STEER_LINE
-        self._is_heading = steer == STEER_HEADING
-        self._is_turn = steer == STEER_TURN
-        self._is_cruise = vm == V_CRUISE
-        self._is_leg = vm == V_LEG
-        self._any_leg = bool(self._is_leg.any())
-        self._check_leg = check == CHECK_LEG
-        self._check_turn = check == CHECK_TURN
-        self._check_settle = check == CHECK_SETTLE
-        self._line_running = self._is_line & self._running
+        self._n_run = int(np.count_nonzero(self.mode == RUNNING))
+        self._sc = np.bincount(self.steer, minlength=4).tolist()
+        self._cc = np.bincount(self.check, minlength=4).tolist()
+        self._any_leg = bool((self.vmode == V_LEG).any())
         self._any_ticks = bool(self.uses_ticks.any())
 
     def reset_edges(self, i: int) -> None:
@@ -319,33 +317,32 @@ class Firmware(HostLink, Procedures):
         self._fresh[i] = True
         self._any_fresh = True
 
-    def _tick_edges(self, readings: FloatArray) -> NDArray[np.bool_]:
-        """Rising edges ``(2, n)`` of DN1/DN5 (:func:`odocal.simswarm.sensors.edge_step`)."""
-        v = readings[:, 0::4]  # DN1, DN5
-        low = self._low
-        if self._any_fresh:
-            f = self._fresh
-            low[f] = v[f] < self._rise
-            f[:] = False
-            self._any_fresh = False
-        rose = low & (v >= self._rise)
-        low &= ~rose
-        low |= v <= self._fall
-        return rose.T
-
-    def _line(self, readings: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
-        """Line offset (mm, left +) from DN2..DN4 and whether it is seen
-        (:func:`odocal.simswarm.sensors.line_offset_mm`)."""
-        cfg = self.config
-        w = readings[:, 1:4] - cfg.line_floor
-        np.maximum(w, 0.0, out=w)
-        tot = w.sum(axis=1)
-        seen = w.max(axis=1) > cfg.line_seen - cfg.line_floor
-        pos = w @ self._inner_y
-        pos /= np.maximum(tot, 1e-12)
-        return pos, seen
-
     # -------------------------------------------------------------------------- control loop
+    def _kernel_state(self) -> tuple:
+        """The per-robot arrays :func:`~odocal.simswarm.control_loop.control_period` works on
+        (updated in place there and everywhere else: never rebound)."""
+        return (
+            self.c_off, self.c_prev, self.edge_c, self.boot_step, self.t_ms, self.mode,
+            self.steer, self.vmode, self.check, self.k_mm, self.inv_2l, self.ox, self.oy,
+            self.oth, self.travel, self.v_meas, self.edge_t, self.line_last, self.line_prev,
+            self.line_integ, self.last_seen_ms, self.leg_x0, self.leg_y0, self.leg_dx,
+            self.leg_dy, self.leg_len, self.h_target, self.turn_sign, self.speed,
+            self.half_wheelbase, self.v_sp, self.u_sp, self.integ, self.e_prev, self.settle_cnt,
+            self.deadline_ms, self.telem_next, self.uses_ticks, self._low, self._fresh,
+            self._inner_y,
+        )  # fmt: skip
+
+    def _kernel_consts(self) -> tuple:
+        cfg = self.config
+        return (
+            self.dt, cfg.speed_filter, cfg.line_floor, cfg.line_seen, *map(float, cfg.line_pid),
+            cfg.heading_kp, cfg.cross_track_k, cfg.turn_speed_mm_s, cfg.accel_limit_mm_s2,
+            *map(float, cfg.wheel_pid), float(MOTOR_MAX), cfg.top_speed_mm_s,
+            cfg.leg_tolerance_mm, cfg.turn_tolerance_rad, cfg.turn_coast_s,
+            cfg.settle_speed_mm_s, int(cfg.settle_steps), int(cfg.line_lost_ms),
+            float(self._rise), float(self._fall),
+        )  # fmt: skip
+
     def control(
         self,
         step: int,
@@ -353,7 +350,7 @@ class Firmware(HostLink, Procedures):
         edge_age: FloatArray,
         readings: FloatArray,
     ) -> FloatArray:
-        """One control period for every robot.
+        """One control period for every robot (:mod:`odocal.simswarm.control_loop`).
 
         Parameters
         ----------
@@ -371,186 +368,47 @@ class Firmware(HostLink, Procedures):
         numpy.ndarray
             Integer-valued motor commands ``(2, n)`` for the next period.
         """
-        cfg = self.config
-        dt = self.dt
-        n = self.n
-        t_ms = (step - self.boot_step) * cfg.control_period_ms
-        self.t_ms = t_ms
-        c = hw_counts - self.c_off
-        dc = c - self.c_prev
-        self.c_prev = self.counts_now = c
-        self.readings = readings
-        # 1. odometry: exact arc with the parameters in force
-        d = dc * self.k_mm
-        dl, dr = d[0], d[1]
-        s = dl + dr
-        s *= 0.5
-        dth = dr - dl
-        dth *= self.inv_2l
-        u2 = 0.25 * dth * dth
-        chord = s * (1.0 - u2 * (1.0 / 6.0 - u2 * (1.0 / 120.0)))
-        thm = self.oth + 0.5 * dth
-        self.ox += chord * np.cos(thm)
-        self.oy += chord * np.sin(thm)
-        self.oth += dth
-        self.travel += np.abs(s)
-        # 2. wheel speeds from edge timestamps
-        changed = dc != 0
-        t_edge = t_ms * 1e-3 - edge_age  # the latest edge (this period, where changed)
-        elapsed = t_edge + edge_age - self.edge_t  # now since the last edge before
-        span = t_edge - self.edge_t  # between that edge and the latest one
-        np.maximum(span, 1e-4, out=span)
-        v_new = (c - self.edge_c) * self.k_mm
-        v_new /= span
-        bound = self.k_mm / np.maximum(elapsed, 1e-4)
-        v = np.maximum(self.v_meas, -bound)
-        np.minimum(v, bound, out=v)
-        np.copyto(v, v_new, where=changed)
-        np.copyto(self.edge_c, c, where=changed)
-        np.copyto(self.edge_t, t_edge, where=changed)
-        if cfg.speed_filter < 1.0:
-            v -= self.v_meas
-            v *= cfg.speed_filter
-            self.v_meas += v
-        else:
-            self.v_meas = v
         if self._dirty:
             self._refresh()
-        n_run = self._n_run
-        if n_run == 0:
-            self.commands = np.zeros((2, n))
-            return self.commands
-        running = self._running
+        self.readings = readings
         sc, cc = self._sc, self._cc
-        # 3. steering target u (mm/s), per mode present
-        u_t = None
-        lw = self.half_wheelbase
-        if sc[STEER_LINE]:
-            pos, seen = self._line(readings)
-            np.copyto(pos, self.line_last, where=~seen)
-            self.line_last = pos
-            np.copyto(self.last_seen_ms, t_ms, where=seen)
-            kp, ki, kd = cfg.line_pid
-            if sc[STEER_LINE] == n:
-                self.line_integ += pos * dt
-            else:
-                self.line_integ += (pos * dt) * self._is_line
-            u_t = kp * pos
-            u_t += ki * self.line_integ
-            u_t += (kd / dt) * (pos - self.line_prev)
-            self.line_prev = pos
-            if sc[STEER_LINE] < n:
-                u_t *= self._is_line
-        if sc[STEER_HEADING] or cc[CHECK_LEG]:
-            ex, ey = self.ox - self.leg_x0, self.oy - self.leg_y0
-            rem_leg = self.leg_len - (ex * self.leg_dx + ey * self.leg_dy)
-            if sc[STEER_HEADING]:
-                cross = self.leg_dx * ey - self.leg_dy * ex
-                w = cfg.heading_kp * (self.h_target - self.oth) - cfg.cross_track_k * cross
-                w *= lw
-                if sc[STEER_HEADING] < n:
-                    w *= self._is_heading
-                u_t = w if u_t is None else u_t + w
-        # line and heading corrections act in proportion to forward speed (none at rest)
-        if u_t is not None:
-            u_t *= np.minimum(np.maximum(self.v_sp / self.speed, 0.0), 1.0)
-        if sc[STEER_TURN] or cc[CHECK_TURN]:
-            e_th = self.h_target - self.oth
-            if sc[STEER_TURN]:
-                w_max = cfg.turn_speed_mm_s / lw
-                alpha = (0.8 * cfg.accel_limit_mm_s2) / lw
-                w = np.sign(e_th) * np.minimum(w_max, np.sqrt(2.0 * alpha * np.abs(e_th)))
-                w *= lw
-                is_turn = self._is_turn
-                u_t = w * is_turn if u_t is None else np.where(is_turn, w, u_t)
-        if u_t is None:
-            u_t = np.zeros(n)
-        a_dt = cfg.accel_limit_mm_s2 * dt
-        if sc[STEER_LINE] == n:
-            self.u_sp = u_t
-        else:
-            du = np.minimum(np.maximum(u_t - self.u_sp, -a_dt), a_dt)
-            self.u_sp = np.where(self._is_line, u_t, self.u_sp + du)
-        # 4. forward speed target, ramped
-        v_t = self.speed * self._is_cruise
-        if self._any_leg:
-            v_leg = np.sqrt((2.0 * cfg.accel_limit_mm_s2) * np.maximum(rem_leg, 0.0))
-            v_t = np.where(self._is_leg, np.minimum(self.speed, v_leg), v_t)
-        v_t -= self.v_sp
-        self.v_sp += np.minimum(np.maximum(v_t, -a_dt, out=v_t), a_dt, out=v_t)
-        # 5. wheel-speed PID with feed-forward; a zero set-point brakes (command 0)
-        spw = self._spw
-        np.subtract(self.v_sp, self.u_sp, out=spw[0])
-        np.add(self.v_sp, self.u_sp, out=spw[1])
-        if n_run < n:
-            spw *= running
-        active = spw != 0.0
-        kp_w, ki_w, kd_w = cfg.wheel_pid
-        e = spw - self.v_meas
-        self.integ += e * dt
-        self.integ *= active
-        lim = MOTOR_MAX / max(ki_w, 1e-9)
-        np.minimum(np.maximum(self.integ, -lim, out=self.integ), lim, out=self.integ)
-        cmd = (MOTOR_MAX / cfg.top_speed_mm_s) * spw
-        cmd += kp_w * e
-        cmd += ki_w * self.integ
-        if kd_w:
-            cmd += (kd_w / dt) * (e - self.e_prev)
-            self.e_prev = e
-        np.minimum(np.maximum(cmd, -MOTOR_MAX, out=cmd), MOTOR_MAX, out=cmd)
-        np.rint(cmd, out=cmd)
-        cmd *= active
-        cmd *= cmd * spw >= 0.0  # never drive a wheel against its set-point (no reversing)
-        self.commands = cmd
-        # 6. events: vectorised detection, per-robot handling
-        flags = (t_ms >= self.deadline_ms) | (t_ms >= self.telem_next)
-        ticks = None
-        if self._any_ticks:
-            rose = self._tick_edges(readings)
-            ticks = rose & self.uses_ticks
-            flags |= ticks[0] | ticks[1]
-        leg_done = turn_done = settled = lost = None
-        if cc[CHECK_LEG]:
-            leg_done = self._check_leg & (rem_leg <= cfg.leg_tolerance_mm)
-            flags |= leg_done
-        if cc[CHECK_TURN]:
-            # done when what is left is what braking will still turn (yaw rate x coast time)
-            yaw = np.abs(self.v_meas[1] - self.v_meas[0]) * self.inv_2l
-            left = np.maximum(cfg.turn_tolerance_rad, cfg.turn_coast_s * yaw)
-            turn_done = self._check_turn & ((np.abs(e_th) <= left) | (e_th * self.turn_sign < 0))
-            flags |= turn_done
-        if cc[CHECK_SETTLE]:
-            still = (np.abs(self.v_meas) < cfg.settle_speed_mm_s).all(axis=0)
-            still &= (self.v_sp == 0.0) & (self.u_sp == 0.0) & self._check_settle
-            self.settle_cnt = (self.settle_cnt + 1) * still
-            settled = self.settle_cnt >= cfg.settle_steps
-            flags |= settled
-        if sc[STEER_LINE] and step % 5 == 0:  # line lost: checked every 5 periods
-            lost = self._line_running & (t_ms - self.last_seen_ms >= cfg.line_lost_ms)
-            flags |= lost
-        if flags.any():
-            idx = np.flatnonzero(flags)
-            telem = idx[t_ms[idx] >= self.telem_next[idx]]
+        any_ticks = self._any_ticks
+        gates = (
+            int(step), self.config.control_period_ms, self._n_run, sc[STEER_LINE] > 0,
+            sc[STEER_LINE] == self.n, sc[STEER_HEADING] > 0, cc[CHECK_LEG] > 0,
+            sc[STEER_TURN] > 0, cc[CHECK_TURN] > 0, self._any_leg, any_ticks,
+            cc[CHECK_SETTLE] > 0, sc[STEER_LINE] > 0 and step % 5 == 0,
+        )  # fmt: skip
+        flagged = control_period(
+            self._state, hw_counts, edge_age, readings, gates, self._consts,
+            self.commands, self._events,
+        )  # fmt: skip
+        if any_ticks:
+            self._any_fresh = False
+        if flagged:
+            ev = self._events
+            idx = np.flatnonzero(ev)
+            telem = idx[self.t_ms[idx] >= self.telem_next[idx]]
             if telem.size:
                 self._telemetry(telem)
-            for i in idx.tolist():
-                self._handle(i, leg_done, turn_done, settled, lost, ticks)
-        return cmd
+            for i, bits in zip(idx.tolist(), ev[idx].tolist(), strict=True):
+                self._handle(i, bits)
+        return self.commands
 
-    def _handle(self, i: int, leg_done, turn_done, settled, lost, ticks) -> None:
-        if ticks is not None and (ticks[0, i] or ticks[1, i]):
-            self._on_tick(i, int(ticks[0, i]) | (int(ticks[1, i]) << 1))
+    def _handle(self, i: int, bits: int) -> None:
+        if bits & (EV_TICK_LEFT | EV_TICK_RIGHT):
+            self._on_tick(i, bits & (EV_TICK_LEFT | EV_TICK_RIGHT))
         if self.mode[i] != RUNNING:
             return
         if self.t_ms[i] >= self.deadline_ms[i]:
             self._abort(i, sp.AbortReason.TIMEOUT)
-        elif lost is not None and lost[i]:
+        elif bits & EV_LINE_LOST:
             self._abort(i, sp.AbortReason.LINE_LOST)
-        elif leg_done is not None and leg_done[i]:
+        elif bits & EV_LEG_DONE:
             self._on_leg_done(i)
-        elif turn_done is not None and turn_done[i]:
+        elif bits & EV_TURN_DONE:
             self._on_turn_done(i)
-        elif settled is not None and settled[i]:
+        elif bits & EV_SETTLED:
             self._on_settled(i)
 
     def _telemetry(self, idx: NDArray[np.intp]) -> None:
