@@ -122,17 +122,6 @@ def tracks_from_scenario(scenario: S.Scenario, scales: tuple[float, float, float
     ]
 
 
-_BULK_EVENTS = (sp.EventKind.TICK, sp.EventKind.SEGMENT_END)
-
-
-def is_urgent(msg: sp.RobotMessage) -> bool:
-    """Whether a host acts on ``msg`` as it arrives: everything but telemetry, segments and
-    tick / segment-end events (the bulk a host only collects until the run ends)."""
-    if isinstance(msg, sp.Telemetry | sp.Segment):
-        return False
-    return not (isinstance(msg, sp.Event) and msg.kind in _BULK_EVENTS)
-
-
 class Fleet(FirmwareHooks):
     """Every robot of a scenario, simulated together.
 
@@ -203,7 +192,6 @@ class Fleet(FirmwareHooks):
         self.connected = np.zeros(n, dtype=bool)
         self.tx: list[bytearray] = [bytearray() for _ in range(n)]
         self._tx_ready: set[int] = set()  # robots whose tx holds bytes
-        self._urgent: set[int] = set()  # ... of which something a host acts on (is_urgent)
         self._rx: dict[int, bytearray] = {}
         self._decoders = [sp.FrameDecoder() for _ in range(n)]
         self._buttons: dict[int, int] = {}
@@ -257,11 +245,6 @@ class Fleet(FirmwareHooks):
         out = bytes(buf)
         buf.clear()
         self._tx_ready.discard(i)
-        return out
-
-    def take_urgent(self) -> set[int]:
-        """Robots that sent something urgent (:func:`is_urgent`) since the last call; clears."""
-        out, self._urgent = self._urgent, set()
         return out
 
     def tx_pending(self) -> set[int]:
@@ -336,14 +319,10 @@ class Fleet(FirmwareHooks):
         return T.pose_world_to_track(self.physics.pose()[i], self.start_pose[i])
 
     # ------------------------------------------------------------------------------ stepping
-    def step(self, n_steps: int = 1, until_urgent: bool = False) -> None:
-        """Advance every robot by ``n_steps`` control periods (``until_urgent``: or fewer,
-        stopping after the first period in which a connected robot sent something urgent:
-        :meth:`take_urgent`)."""
+    def step(self, n_steps: int = 1) -> None:
+        """Advance every robot by ``n_steps`` control periods."""
         fw, ph = self.firmware, self.physics
         for _ in range(n_steps):
-            if until_urgent and self._urgent:
-                break
             k = self.step_index
             if self._rx:
                 self._deliver(k)
@@ -462,8 +441,6 @@ class Fleet(FirmwareHooks):
                     if self.connected[i]:
                         buf += frame
                         self._tx_ready.add(i)
-                        if is_urgent(msg):
-                            self._urgent.add(i)
                     if self.on_frame is not None:
                         self.on_frame(i, msg, frame)
             box.clear()

@@ -339,12 +339,7 @@ class FleetHost:
 
         Steps a quantum at a time, except while a robot owes a reply to a host write (then one
         control period at a time, so request → reply takes the firmware's own time, as on a
-        wire) and except that a period in which a robot sends something its host acts on
-        (:func:`~odocal.simswarm.fleet.is_urgent`: run start/end/abort, result, hello) ends
-        the step there. Mid-quantum only those robots' readers (and readers whose timeout
-        expired) are released; at quantum boundaries every reader with bytes is. So bulk
-        output (telemetry, ticks, segments) is batched per quantum, up to one quantum late in
-        simulated time, while replies and run lifecycle keep the firmware's own timing.
+        wire, while unsolicited output is batched per quantum).
         """
         fleet = self.fleet
         self.stats["advances"] += 1
@@ -353,16 +348,10 @@ class FleetHost:
         q = self.quantum_steps
         awaiting = self._awaiting
         end = fleet.step_index + max_steps
-        only: set[_Link] | None = None  # mid-quantum: release just these
         check = any(self._ready(lk) for lk in waiting)
         while True:
             if check:
-                k = fleet.step_index
-                ready = [
-                    lk
-                    for lk in waiting
-                    if self._ready(lk) and (only is None or lk in only or k >= lk.deadline)
-                ]
+                ready = [lk for lk in waiting if self._ready(lk)]
                 if ready:
                     for lk in ready:
                         self._release(lk)
@@ -376,17 +365,21 @@ class FleetHost:
                 for lk in [lk for lk, until in awaiting.items() if until <= k]:
                     del awaiting[lk]  # no reply within a quantum (lost request?)
             t0 = time.perf_counter()
-            fleet.step(1 if awaiting else q - k % q, until_urgent=True)
+            fleet.step(1 if awaiting else q - k % q)
             self.stats["step_s"] += time.perf_counter() - t0
             self.stats["step_calls"] += 1
             got, changed = self._pump()
-            wake = {self.links[i] for i in fleet.take_urgent()}
+            replied = False
             if awaiting and got:
-                wake.update(lk for lk in got if awaiting.pop(lk, None) is not None)
-            if changed or fleet.step_index % q == 0:
-                only, check = None, True
-            else:
-                only, check = wake, bool(wake) or fleet.step_index >= first_deadline
+                for lk in got:
+                    if awaiting.pop(lk, None) is not None:
+                        replied = True
+            check = (
+                changed
+                or replied
+                or fleet.step_index >= first_deadline
+                or (bool(got) and fleet.step_index % q == 0)
+            )
 
     # ------------------------------------------------------------------------ realtime clock
     def _start_thread(self) -> None:

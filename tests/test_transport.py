@@ -10,7 +10,6 @@ import serial
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
 from odocal.simswarm import transport
-from odocal.simswarm.fleet import is_urgent
 from odocal.simswarm.ptyserver import PtyServer
 
 SCENARIO = """seed = 21
@@ -89,10 +88,7 @@ def test_same_scenario_and_seed_give_byte_identical_serial_output(scenario):
     assert session(scenario, seed=22) != first
 
 
-def test_quantum_batches_bulk_output_and_keeps_replies_and_run_events_exact(scenario):
-    """With a 1 s quantum: the reply to a write comes at the period it is sent in; what a host
-    acts on (run start, result, run end) at the period the robot sends it; the bulk (telemetry,
-    ticks, segments) at 1 s boundaries, up to one quantum late and never early."""
+def test_quantum_batches_unsolicited_output_and_keeps_replies_exact(scenario):
     port = serial.serial_for_url(url(scenario, quantum_ms=1000), timeout=30.0)
     fleet = port.fleet_host.fleet
     dec = sp.FrameDecoder()
@@ -101,21 +97,16 @@ def test_quantum_batches_bulk_output_and_keeps_replies_and_run_events_exact(scen
     read_until(port, dec, lambda m: isinstance(m, sp.Accept))
     assert fleet.step_index - written <= 1  # the reply at the control period it was sent in
     batches: list[tuple[int, list]] = []
-    while not any(isinstance(m, sp.Event) and m.kind == 3 for _, ms in batches for m in ms):
+    while not any(isinstance(m, sp.Result) for _, ms in batches for m in ms):
         msgs = dec.feed(port.read(1) + port.read(port.in_waiting))
         if msgs:
             batches.append((fleet.step_index, msgs))
-    bulk = [(k, ms) for k, ms in batches if not any(is_urgent(m) for m in ms)]
-    assert len(bulk) >= 5  # a ~9 s run: its telemetry arrives in batches...
-    assert all(k % 100 == 0 for k, _ in bulk)  # ...at 1 s boundaries
-    assert sum(isinstance(m, sp.Telemetry) for _, ms in bulk for m in ms) >= 8 * len(bulk)
-    tel = [(k, m) for k, ms in bulk for m in ms if isinstance(m, sp.Telemetry)]
-    assert all(0 < k - m.t_ms // 10 <= 100 for k, m in tel)  # late by < 1 quantum, never early
-    urgent = [(k, m) for k, ms in batches for m in ms if is_urgent(m)]
-    kinds = [type(m).__name__ if not isinstance(m, sp.Event) else m.kind for _, m in urgent]
-    assert kinds == ["Result", sp.EventKind.RUN_END]  # (run start came with the Accept)
-    (k_result, _), (k_end, end) = urgent
-    assert k_result == k_end and 0 <= k_end - end.t_ms // 10 <= 1  # at the period sent in
+    assert len(batches) >= 5  # a ~9 s run: its output arrives in batches...
+    assert all(k % 100 == 0 for k, _ in batches)  # ...at 1 s boundaries
+    assert sum(isinstance(m, sp.Telemetry) for _, ms in batches for m in ms) >= 8 * len(batches)
+    end = next(m for _, ms in batches for m in ms if isinstance(m, sp.Event) and m.kind == 3)
+    k_end = next(k for k, ms in batches if any(m is end for m in ms))
+    assert 0 <= k_end - end.t_ms // 10 <= 100  # up to one quantum late, never early
     port.close()
 
 
