@@ -15,6 +15,7 @@ bootloader (power cycle: RAM lost, EEPROM kept) and is gone from USB for 8 simul
 from __future__ import annotations
 
 import atexit
+import collections
 import math
 import threading
 import time
@@ -87,10 +88,11 @@ class FleetHost:
     -----
     The virtual clock has no thread of its own: the last reader to block while every other
     open port is blocked too drives it (:meth:`_advance_virtual`), stepping the fleet a quantum
-    at a time until some blocked reader has its bytes or its timeout, and wakes only those.
-    One advance therefore costs O(robots) bookkeeping and as many thread hand-offs as readers
-    it satisfies (an earlier design woke every reader at every control period: O(N²) work
-    and N context switches per 10 ms of simulated time).
+    at a time until some blocked reader has its bytes or its timeout, and wakes only those,
+    one at a time: the next when the one before blocks again (:meth:`_next_turn`), so they
+    never contend for the lock and the GIL. One advance therefore costs O(robots) bookkeeping
+    and as many thread hand-offs as readers it satisfies (an earlier design woke every reader
+    at every control period: O(N²) work and N context switches per 10 ms of simulated time).
     """
 
     def __init__(
@@ -121,6 +123,7 @@ class FleetHost:
         self._open = 0  # virtual clock: ports open ...
         self._waiting = 0  # ... and, of them, readers blocked until the clock moves
         self._awaiting: dict[_Link, int] = {}  # written to, reply due by this step
+        self._turns: collections.deque[_Link] = collections.deque()  # released, not yet woken
         #: virtual clock: advances, fleet.step calls, readers woken (for benchmarks)
         self.stats = {"advances": 0, "step_calls": 0, "wakeups": 0, "step_s": 0.0}
         self._thread: threading.Thread | None = None
@@ -295,16 +298,31 @@ class FleetHost:
             or self.fleet.step_index >= link.deadline
         )
 
-    def _release(self, link: _Link) -> None:
-        """Stop counting ``link``'s reader as blocked and wake it (lock held)."""
+    def _release(self, link: _Link, later: bool = False) -> None:
+        """Stop counting ``link``'s reader as blocked and wake it (lock held); ``later``: when
+        the reader running now blocks again (:meth:`_next_turn`)."""
         if link.waiting:
             link.waiting = False
             self._waiting -= 1
             self.stats["wakeups"] += 1
-            link.wake.notify()
+            if later:
+                self._turns.append(link)
+            else:
+                link.wake.notify()
+
+    def _next_turn(self) -> None:
+        """Wake the next released reader (lock held): one reader runs at a time, so a quantum's
+        readers take turns instead of all contending for the lock and the GIL at once."""
+        while self._turns:
+            link = self._turns.popleft()
+            if link.port is not None:
+                link.wake.notify()
+                return
 
     def _kick(self) -> None:
-        """If every open port now waits, wake one reader to drive the clock (lock held)."""
+        """Hand on the turn; if every open port now waits, wake one reader to drive the clock
+        (lock held)."""
+        self._next_turn()
         if self._waiting and self._waiting >= self._open:
             next(lk for lk in self.links if lk.waiting).wake.notify()
 
@@ -322,10 +340,11 @@ class FleetHost:
         if not self._ready(link):
             link.waiting = True
             self._waiting += 1
+            self._next_turn()
             try:
                 while link.waiting:
                     if self._waiting >= self._open:  # everyone else is blocked: drive the clock
-                        self._advance_virtual()
+                        self._advance_virtual(link)
                     else:
                         link.wake.wait()
             finally:
@@ -334,7 +353,7 @@ class FleetHost:
             raise SerialException("read failed: device disconnected")
         return self._take(link, size) if take else b""
 
-    def _advance_virtual(self, max_steps: int = 100_000) -> None:
+    def _advance_virtual(self, own: _Link | None = None, max_steps: int = 100_000) -> None:
         """Step until a blocked reader is satisfied; release those.
 
         Steps a quantum at a time, except while a robot owes a reply to a host write (then one
@@ -353,8 +372,12 @@ class FleetHost:
             if check:
                 ready = [lk for lk in waiting if self._ready(lk)]
                 if ready:
+                    # readers take turns: the first now (the driver itself if it is ready),
+                    # each next one when the one before blocks again
+                    first = own if own in ready else ready[0]
+                    self._release(first)
                     for lk in ready:
-                        self._release(lk)
+                        self._release(lk, later=True)
                     self.cond.notify_all()  # observers may wait on ``cond`` for fleet.t
                     return
             k = fleet.step_index

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 import serial
@@ -108,6 +109,43 @@ def test_quantum_batches_unsolicited_output_and_keeps_replies_exact(scenario):
     k_end = next(k for k, ms in batches if any(m is end for m in ms))
     assert 0 <= k_end - end.t_ms // 10 <= 100  # up to one quantum late, never early
     port.close()
+
+
+def test_readers_released_together_take_turns(scenario):
+    """Both robots drive; each quantum releases both readers, which then run one at a time
+    (the next wakes when the one before blocks again): their processing never overlaps, even
+    when it holds the GIL for longer than the interpreter's switch interval."""
+    ports = [serial.serial_for_url(url(scenario, r, quantum_ms=1000), timeout=5.0) for r in "AB"]
+    fleet = ports[0].fleet_host.fleet
+    lock = threading.Lock()
+    running, overlaps, turns = [0], [0], [0]
+
+    def reader(port):
+        dec = sp.FrameDecoder()
+        port.write(sp.encode(sp.Run(seq=1, run_id=1, procedure=1, direction=0)))
+        done = False
+        while not done:
+            msgs = dec.feed(port.read(1) + port.read(port.in_waiting))
+            with lock:
+                running[0] += 1
+                overlaps[0] += running[0] > 1
+                turns[0] += 1
+            end = time.thread_time() + 0.01  # 10 ms of work holding the GIL (switch: 5 ms)
+            while time.thread_time() < end:
+                pass
+            with lock:
+                running[0] -= 1
+            done = any(isinstance(m, sp.Event) and m.kind == 3 for m in msgs)
+        port.close()
+
+    threads = [threading.Thread(target=reader, args=(p,)) for p in ports]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not any(t.is_alive() for t in threads)
+    assert fleet.t > 8 and turns[0] >= 16  # two ~9 s runs, a turn per robot per quantum
+    assert overlaps[0] == 0
 
 
 def test_url_errors(scenario):
