@@ -70,7 +70,9 @@ class FleetBus:
         self.fleet = fleet
         self.campaign_id = campaign_id
         self._params_source = params_source or (lambda _rid: None)
-        self._cond = threading.Condition()
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)  # robots, parameters in force, closing
+        self._robot_conds: dict[str, threading.Condition] = {}  # a robot's results, measures
         self._open = True
         self.alive: set[str] = set()
         self._gone_epoch: dict[str, int] = {}
@@ -102,6 +104,16 @@ class FleetBus:
         with self._cond:
             self._open = False
             self._cond.notify_all()
+            for cond in self._robot_conds.values():
+                cond.notify_all()
+
+    def _robot_cond(self, robot: str) -> threading.Condition:
+        """The condition a robot's keyed waiters wait on (lock held): a result wakes only the
+        runner of its robot, not every runner of the fleet."""
+        cond = self._robot_conds.get(robot)
+        if cond is None:
+            cond = self._robot_conds[robot] = threading.Condition(self._lock)
+        return cond
 
     # --- callbacks (Zenoh threads) -----------------------------------------------------------
     def _on_alive(self, robot: str, up: bool) -> None:
@@ -111,6 +123,7 @@ class FleetBus:
             else:
                 self.alive.discard(robot)
                 self._gone_epoch[robot] = self._gone_epoch.get(robot, 0) + 1
+                self._robot_cond(robot).notify_all()
             self._cond.notify_all()
         log.info("robot %s %s", robot, "joined" if up else "left")
         for hook in self.on_alive:
@@ -129,7 +142,7 @@ class FleetBus:
         self._hooks(self.on_result, msg, bus.encode(msg))
         with self._cond:
             self._results[msg.run_id] = msg
-            self._cond.notify_all()
+            self._robot_cond(msg.robot_id).notify_all()
 
     def _on_event(self, msg: bus.RunEvent) -> None:
         self._hooks(self.on_event, msg, bus.encode(msg))
@@ -142,7 +155,7 @@ class FleetBus:
         self._hooks(self.on_measurement, msg)
         with self._cond:
             self._measures[msg.run_id] = msg
-            self._cond.notify_all()
+            self._robot_cond(msg.robot_id).notify_all()
 
     def _unwanted(self, topic: str) -> bool:
         """Bulk topics nobody hooked (no recording): not even decoded."""
@@ -213,6 +226,7 @@ class FleetBus:
         epoch = self.gone_epoch(robot)
         deadline = time.monotonic() + timeout
         with self._cond:
+            cond = self._robot_cond(robot)
             while True:
                 if run_id in table:
                     item = table.pop(run_id)
@@ -225,7 +239,7 @@ class FleetBus:
                 left = deadline - time.monotonic()
                 if left <= 0 or not self._open:
                     return None
-                self._cond.wait(left)
+                cond.wait(left)
 
     def wait_result(
         self, run_id: str, robot: str, timeout: float, serial_run_id: int | None = None
