@@ -102,6 +102,8 @@ class CampaignRunner:
         self.pool = TrackPool(config.tracks)
         self.progress = Progress()
         self._on_change = on_change or (lambda _p: None)
+        #: called once every robot's runs are over, before the results are computed
+        self.on_runs_done: Callable[[], None] | None = None
         self._stop = threading.Event()
         self.store_error: StoreError | None = None
         fleet_bus.on_result.append(self._persist_result)
@@ -166,7 +168,11 @@ class CampaignRunner:
                 f"campaign {self.cid} stopped: {self.store_error}. Nothing is half-written; "
                 f"continue with run-fleet --resume {self.cid} once the store is writable"
             )
+        if self.on_runs_done is not None:
+            self.on_runs_done()
+        t0 = time.perf_counter()
         results = self.results()
+        log.info("results of %d robots in %.1f s", len(self.robots), time.perf_counter() - t0)
         failed = all(r["status"] == "failed" for r in results["robots"].values())
         self.store.set_campaign_status(self.cid, "failed" if failed else "completed")
         self.publish_progress("failed" if failed else "done")

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -282,14 +283,21 @@ def run_fleet(args) -> int:
         stack.callback(signal.signal, signal.SIGTERM, old)
         if rp is not None:
             stack.enter_context(rp)
-        results = runner.run()
         if sim is not None:
-            # every run is done and stored: the simulated fleet is not needed for the outputs
-            # (its idle clock would only compete with them for the CPU)
-            sim.terminate()
+            # once every run is done and stored the simulated fleet is not needed for the
+            # outputs (its idle clock would only compete with them for the CPU)
+            runner.on_runs_done = sim.terminate
+        results = runner.run()
+        t0 = time.perf_counter()
         write_results(results, out_dir / "results.json")
+        t1 = time.perf_counter()
         viz.finish(results)
+        t2 = time.perf_counter()
         report = write_report(results, out_dir)
+        log.info(
+            "outputs: results.json %.1f s, recording %.1f s, report %.1f s",
+            t1 - t0, t2 - t1, time.perf_counter() - t2,
+        )  # fmt: skip
         n_ok = sum(r["status"] == "calibrated" for r in results["robots"].values())
         print(
             f"campaign {cid}: {n_ok}/{len(robots)} robots calibrated; "

@@ -58,10 +58,14 @@ def _fig_dimensions(results: dict, path: Path) -> None:
                 lo.append(e["value"] - ci[0])
                 hi.append(ci[1] - e["value"])
             ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", capsize=3, label=est, ms=4)
-        for i, rid in enumerate(robots):
-            truth = (results["robots"][rid].get("truth") or {}).get(param)
-            if truth is not None:
-                ax.plot([i - 0.4, i + 0.4], [truth, truth], "k-", lw=1, label=None)
+        truth = [
+            (i, (results["robots"][rid].get("truth") or {}).get(param))
+            for i, rid in enumerate(robots)
+        ]
+        truth = [(i, v) for i, v in truth if v is not None]
+        if truth:  # one artist for every robot's bar (a fleet of 100 draws in a second)
+            xs, vs = np.array(truth, dtype=float).T
+            ax.hlines(vs, xs - 0.4, xs + 0.4, colors="k", lw=1)
         ax.set_xticks(range(len(robots)), robots, rotation=90 if len(robots) > 12 else 0)
         ax.set_ylabel(LABELS[param])
         ax.grid(alpha=0.3)
@@ -75,19 +79,33 @@ def _fig_dimensions(results: dict, path: Path) -> None:
 def _fig_umbmark(results: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    robots = sorted(results["robots"])
+    labelled = len(robots) <= 8  # a legend entry per robot and direction
     for ax, (phase, title) in zip(axes, PHASE_NAMES, strict=True):
-        for i, rid in enumerate(sorted(results["robots"])):
-            umb = _umb(results["robots"][rid], phase)
-            for direction, marker in (("cw", "o"), ("ccw", "^")):
-                pts = np.asarray(umb.get(direction) or [], dtype=float).reshape(-1, 3)
-                if not len(pts):
+        for direction, marker in (("cw", "o"), ("ccw", "^")):
+            pts, pc, cgs, cc, names = [], [], [], [], []
+            for i, rid in enumerate(robots):
+                p = np.asarray(_umb(results["robots"][rid], phase).get(direction) or [], float)
+                p = p.reshape(-1, 3)
+                if not len(p):
                     continue
                 c = colors[i % len(colors)]
-                ax.scatter(pts[:, 0], pts[:, 1], marker=marker, s=14, color=c, alpha=0.45)
-                cg = pts[:, :2].mean(axis=0)
-                ax.scatter(
-                    *cg, marker=marker, s=80, color=c, edgecolor="k", label=f"{rid} {direction}"
-                )
+                pts.append(p[:, :2])
+                pc += [c] * len(p)
+                cgs.append(p[:, :2].mean(axis=0))
+                cc.append(c)
+                names.append(f"{rid} {direction}")
+            if not pts:
+                continue
+            # one artist per kind of marker, not per robot (1,400 artists took seconds)
+            xy = np.vstack(pts)
+            ax.scatter(xy[:, 0], xy[:, 1], marker=marker, s=14, color=pc, alpha=0.45)
+            if labelled:
+                for cg, c, name in zip(cgs, cc, names, strict=True):
+                    ax.scatter(*cg, marker=marker, s=80, color=c, edgecolor="k", label=name)
+            else:
+                cg = np.array(cgs)
+                ax.scatter(cg[:, 0], cg[:, 1], marker=marker, s=80, color=cc, edgecolor="k")
         ax.axhline(0, color="k", lw=0.5)
         ax.axvline(0, color="k", lw=0.5)
         ax.set_title(f"UMBmark return positions, {title} calibration")
@@ -108,9 +126,10 @@ def _fig_before_after(results: dict, path: Path, values, ylabel: str, title: str
     for k, (phase, label) in enumerate(PHASE_NAMES):
         data = [values(results["robots"][rid], phase) for rid in robots]
         pos = np.arange(len(robots)) + (k - 0.5) * 0.35
-        for x, d in zip(pos, data, strict=True):
-            if len(d):
-                ax.scatter(np.full(len(d), x), d, s=10, alpha=0.5, color=f"C{k}")
+        xs = np.concatenate([np.full(len(d), x) for x, d in zip(pos, data, strict=True)])
+        if len(xs):  # every robot's runs in one artist
+            ax.scatter(xs, np.concatenate([np.asarray(d, float) for d in data]), s=10, alpha=0.5,
+                       color=f"C{k}")  # fmt: skip
         means = [np.mean(d) if len(d) else np.nan for d in data]
         ax.scatter(pos, means, marker="_", s=300, color=f"C{k}", label=f"{label} (mean)")
     ax.axhline(0, color="k", lw=0.5)
