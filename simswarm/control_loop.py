@@ -38,7 +38,8 @@ so the two agree robot for robot; such state is reset before it is next used.
 
 Event bits (``events``): :data:`EV_TICK_LEFT`, :data:`EV_TICK_RIGHT` (DN1, DN5 rising edge while
 the run uses ticks), :data:`EV_LEG_DONE`, :data:`EV_TURN_DONE`, :data:`EV_SETTLED`,
-:data:`EV_LINE_LOST`.
+:data:`EV_LINE_LOST`; :data:`EV_DEADLINE` (the run's deadline passed), :data:`EV_TELEMETRY`
+(telemetry due).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ import numpy as np
 EV_TICK_LEFT, EV_TICK_RIGHT, EV_LEG_DONE, EV_TURN_DONE, EV_SETTLED, EV_LINE_LOST = (
     1, 2, 4, 8, 16, 32,
 )  # fmt: skip
+EV_DEADLINE, EV_TELEMETRY = 64, 128  # the run's deadline passed; telemetry is due
 _LINE, _HEADING, _TURN = 1, 2, 3  # procedures.STEER_*
 _CRUISE, _LEG = 1, 2  # procedures.V_*
 _C_LEG, _C_TURN, _C_SETTLE = 1, 2, 3  # procedures.CHECK_*
@@ -79,8 +81,8 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
     Returns
     -------
     int
-        How many robots need handling this period (an event bit, a deadline or telemetry due),
-        flagged in ``events`` with bit 64 (``events > 0``).
+        How many robots have something to handle this period (``events > 0``): an event bit,
+        :data:`EV_DEADLINE` or :data:`EV_TELEMETRY`.
     """
     (c_off, c_prev, edge_c, boot_step, t_ms, mode, steer, vmode, check, k_mm, inv_2l, ox, oy, oth,
      travel, v_meas, edge_t, line_last, line_prev, line_integ, last_seen_ms, leg_x0, leg_y0,
@@ -231,8 +233,10 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
                 ev |= EV_SETTLED
         if check_lost and st == _LINE and running and t - last_seen_ms[i] >= line_lost_ms:
             ev |= EV_LINE_LOST
-        if ev or t >= deadline_ms[i] or t >= telem_next[i]:
-            ev |= 64
-            flagged += 1
+        if t >= deadline_ms[i]:
+            ev |= EV_DEADLINE
+        if t >= telem_next[i]:
+            ev |= EV_TELEMETRY
+        flagged += ev != 0
         events[i] = ev
     return flagged

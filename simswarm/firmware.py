@@ -65,6 +65,7 @@ from odocal.simswarm.control_loop import (
     EV_LEG_DONE,
     EV_LINE_LOST,
     EV_SETTLED,
+    EV_TELEMETRY,
     EV_TICK_LEFT,
     EV_TICK_RIGHT,
     EV_TURN_DONE,
@@ -386,13 +387,15 @@ class Firmware(HostLink, Procedures):
         if any_ticks:
             self._any_fresh = False
         if flagged:
-            ev = self._events
-            idx = np.flatnonzero(ev)
-            telem = idx[self.t_ms[idx] >= self.telem_next[idx]]
-            if telem.size:
-                self._telemetry(telem)
-            for i, bits in zip(idx.tolist(), ev[idx].tolist(), strict=True):
-                self._handle(i, bits)
+            idx = np.flatnonzero(self._events)
+            bits = self._events[idx]
+            due = (bits & EV_TELEMETRY) != 0
+            if due.any():
+                self._telemetry(idx[due])
+            rest = (bits & ~EV_TELEMETRY) != 0  # events, deadlines (telemetry needs no more)
+            if rest.any():
+                for i, b in zip(idx[rest].tolist(), bits[rest].tolist(), strict=True):
+                    self._handle(i, b)
         return self.commands
 
     def _handle(self, i: int, bits: int) -> None:

@@ -434,15 +434,18 @@ class Fleet(FirmwareHooks):
             box = fw.out[i]
             if not box:
                 continue
-            if self.connected[i] or self.on_frame is not None:
-                buf = self.tx[i]
+            connected = self.connected[i]
+            if self.on_frame is None:
+                if connected:  # the common case: every frame straight onto the TX buffer
+                    self.tx[i] += b"".join(map(sp.encode, box))
+                    self._tx_ready.add(i)
+            else:
                 for msg in box:
                     frame = sp.encode(msg)
-                    if self.connected[i]:
-                        buf += frame
+                    if connected:
+                        self.tx[i] += frame
                         self._tx_ready.add(i)
-                    if self.on_frame is not None:
-                        self.on_frame(i, msg, frame)
+                    self.on_frame(i, msg, frame)
             box.clear()
 
     def _record_truth(self, i: int, box: list[sp.RobotMessage]) -> None:
