@@ -36,8 +36,9 @@ from odocal.schemas.serial_protocol import quantize_params
 log = logging.getLogger(__name__)
 
 #: How often a run may be refused because its robot's cable or agent is away (``no_agent``,
-#: ``disconnected``) without that counting as an attempt (each wait is bounded by the
-#: runner's reconnect timeout).
+#: ``disconnected``) or because the robot or the bus was slow (``timeout``, ``busy``) without
+#: that counting as an attempt (each wait is bounded by the runner's reconnect timeout, or by
+#: stopping the robot and waiting 30 s for it to be idle).
 AWAY_LIMIT = 10
 
 
@@ -303,9 +304,16 @@ class CampaignRunner:
                                           f"{self.reconnect_timeout_s:.0f} s")  # fmt: skip
                     continue
                 if reply.code in ("busy", "timeout"):
-                    # the robot may be running an earlier attempt we never heard accepted
+                    # slow, not broken: the robot may be running an earlier attempt whose
+                    # acceptance came too late (a loaded bus); stop it, wait until it is idle
                     self.bus.stop(rid, "coordinator: robot busy before a new run")
                     self.bus.wait_idle(rid, 30.0)
+                    if away < AWAY_LIMIT:
+                        away += 1
+                        attempt -= 1
+                        self.store.abort_run(run_id, reason)
+                        log.warning("%s: %s; not an attempt, retrying", run_id, reason)
+                        continue
                 self.store.abort_run(run_id, reason)
                 log.warning("%s attempt %d: %s", run_id, attempt, reason)
                 continue

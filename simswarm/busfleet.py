@@ -52,6 +52,12 @@ log = logging.getLogger(__name__)
 #: robot's telemetry wakes its agent every quantum anyway.
 VIRTUAL_READ_TIMEOUT_S = 5.0
 
+#: Reply timeout of the agents' serial requests on the virtual clock, wall seconds (the
+#: agent's default is 0.5 s). The robot answers within a control period of simulated time, but
+#: a fleet that saturates the machine takes longer than 0.5 s of wall time to get there: at
+#: 1,000 robots 543 robots failed on "the robot did not answer the Run request".
+VIRTUAL_SERIAL_TIMEOUT_S = 2.0
+
 #: Samples per published ground-truth batch (5 s at the fleet's 50 ms truth period; a run's
 #: last samples are flushed before its result). Small batches of a fast fleet flood the
 #: coordinator's subscriber: 100 robots at 20 samples made 1,500 batches per wall second.
@@ -159,6 +165,7 @@ class BusFleet:
         if clock == "virtual":
             link = {"read_timeout_s": VIRTUAL_READ_TIMEOUT_S, **options.get("link_options", {})}
             options["link_options"] = link
+            options.setdefault("serial_timeout_s", VIRTUAL_SERIAL_TIMEOUT_S)
         self.agents = {
             rid: Agent(
                 session, url, fleet=self.fleet, on_run_finished=self._flush_truth_of_run, **options
