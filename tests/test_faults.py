@@ -24,6 +24,7 @@ import threading
 import time
 
 import faults_support as F
+import msgspec
 import pytest
 
 from odocal.agent import zsession as Z
@@ -32,6 +33,7 @@ from odocal.coordinator.campaign import CampaignRunner, RobotFailed
 from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.plan import CampaignConfig, phase_runs
 from odocal.coordinator.store import Store, StoreError
+from odocal.schemas import bus
 from odocal.simswarm import transport
 
 
@@ -131,6 +133,34 @@ def test_runner_does_not_spend_its_attempts_at_once_on_an_unreachable_agent(tmp_
         assert time.monotonic() - t >= 1.5  # it waited for Z to answer (reconnect_timeout_s)
     finally:
         token.undeclare()
+        bench.close()
+
+
+@pytest.mark.timeout(90)
+def test_runner_finding_the_robot_busy_stops_it_and_retries_without_spending_an_attempt(
+    tmp_path,
+) -> None:
+    """A loaded bus can deliver a ``RunCmd``'s acceptance after the coordinator gave up on it;
+    the retry then finds the robot busy with that run. Here the robot is busy with a long run
+    someone else started: with one attempt allowed the run must still complete (the robot is
+    stopped, waited for, the run retried), not fail the robot."""
+    scenario = tmp_path / "one.toml"
+    scenario.write_text(ONE)
+    url = f"sim://A?scenario={scenario}&clock=virtual"
+    bench = Bench(tmp_path, ["A"], reconnect_timeout_s=30)
+    bench.runner.cfg = msgspec.structs.replace(CFG, max_attempts=1)
+    try:
+        bench.agent = Agent(bench.session, url, fleet="retry", robot_id="A").start()
+        bench.agent.wait_ready(30)
+        assert bench.fb.wait_for_robots(robots=["A"], timeout=10) == {"A"}
+        bench.runner.start()
+        other = bus.RunCmd(run_id="someone-else.A.umbmark", procedure="umbmark", laps=10)
+        assert bench.fb.run("A", other).status == "accepted"  # a ~7-minute run (simulated)
+        spec, slot = bench.linear_run("A")
+        bench.runner._do_run(spec, slot)
+        row = bench.store.run(spec.run_id)
+        assert row.status == "completed" and row.attempt == 2  # the refused one and the retry
+    finally:
         bench.close()
 
 
