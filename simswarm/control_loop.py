@@ -71,8 +71,10 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
         Hardware counts ``(2, n)``, seconds since each encoder's last edge ``(2, n)``,
         calibrated readings ``(n, 5)``.
     gates
-        ``(t_ms_base, n_run, any_line, all_line, any_heading, any_check_leg, any_turn,
-        any_check_turn, any_leg, any_ticks, any_settle, check_lost)``: which blocks run.
+        ``(step, period_ms, n_run, any_line, all_line, any_heading, any_check_leg, any_turn,
+        any_check_turn, any_leg, any_ticks, any_settle, check_lost)``: the control step and
+        period (a robot's clock is ``(step - boot_step) × period_ms``), how many robots run,
+        and which blocks run (a block no robot needs is skipped).
     consts
         Firmware constants (:meth:`Firmware._kernel_consts`).
     commands, events

@@ -334,6 +334,7 @@ class Firmware(HostLink, Procedures):
         )  # fmt: skip
 
     def _kernel_consts(self) -> tuple:
+        """The constants of :func:`~odocal.simswarm.control_loop.control_period`, in its order."""
         cfg = self.config
         return (
             self.dt, cfg.speed_filter, cfg.line_floor, cfg.line_seen, *map(float, cfg.line_pid),
