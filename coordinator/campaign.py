@@ -40,6 +40,8 @@ log = logging.getLogger(__name__)
 #: that counting as an attempt (each wait is bounded by the runner's reconnect timeout, or by
 #: stopping the robot and waiting 30 s for it to be idle).
 AWAY_LIMIT = 10
+AWAY = ("disconnected", "no_agent")  # refusals while the robot's cable or agent is away
+NOT_STARTED = (*AWAY, "busy", "timeout")  # refusals that cost no attempt (see AWAY_LIMIT)
 
 
 class RobotFailed(RuntimeError):
@@ -289,33 +291,27 @@ class CampaignRunner:
             reply = self.bus.run(rid, cmd)
             if reply.status != "accepted":
                 reason = f"run refused ({reply.code}): {reply.reason}"
-                if reply.code in ("disconnected", "no_agent") and away < AWAY_LIMIT:
-                    # the robot's cable or its agent is away: the run never started, so this
-                    # is no attempt; wait for it (bounded by the reconnect timeout, and at most
-                    # AWAY_LIMIT times for a robot that keeps flapping)
-                    away += 1
-                    attempt -= 1
-                    self.store.abort_run(run_id, reason)
-                    log.warning("%s: %s; waiting for it to come back", run_id, reason)
-                    if not self._wait_reachable(rid, self.reconnect_timeout_s):
-                        if self._stop.is_set():
-                            raise RobotFailed("campaign aborted")
-                        raise RobotFailed(f"{run_id}: {reason}, and not back within "
-                                          f"{self.reconnect_timeout_s:.0f} s")  # fmt: skip
-                    continue
+                self.store.abort_run(run_id, reason)
                 if reply.code in ("busy", "timeout"):
                     # slow, not broken: the robot may be running an earlier attempt whose
                     # acceptance came too late (a loaded bus); stop it, wait until it is idle
                     self.bus.stop(rid, "coordinator: robot busy before a new run")
                     self.bus.wait_idle(rid, 30.0)
-                    if away < AWAY_LIMIT:
-                        away += 1
-                        attempt -= 1
-                        self.store.abort_run(run_id, reason)
-                        log.warning("%s: %s; not an attempt, retrying", run_id, reason)
-                        continue
-                self.store.abort_run(run_id, reason)
-                log.warning("%s attempt %d: %s", run_id, attempt, reason)
+                if reply.code in NOT_STARTED and away < AWAY_LIMIT:
+                    # the run never started (or was stopped): no attempt, at most AWAY_LIMIT
+                    # times for a robot that keeps flapping or stays slow
+                    away += 1
+                    attempt -= 1
+                    log.warning("%s: %s; not an attempt, retrying", run_id, reason)
+                    if reply.code in AWAY and not self._wait_reachable(
+                        rid, self.reconnect_timeout_s
+                    ):  # the cable or the agent is away: wait for it
+                        if self._stop.is_set():
+                            raise RobotFailed("campaign aborted")
+                        raise RobotFailed(f"{run_id}: {reason}, and not back within "
+                                          f"{self.reconnect_timeout_s:.0f} s")  # fmt: skip
+                else:
+                    log.warning("%s attempt %d: %s", run_id, attempt, reason)
                 continue
             try:
                 result = self.bus.wait_result(
