@@ -252,9 +252,7 @@ class Firmware(HostLink, Procedures):
         self._fall = config.threshold - config.hysteresis
         self._low = np.zeros((n, 2), dtype=bool)
         self._fresh = np.ones(n, dtype=bool)
-        self._any_fresh = True
-        inner_y = np.asarray(config.geometry.lateral_mm, float)[1:4]
-        self._inner_y = inner_y
+        self._inner_y = np.asarray(config.geometry.lateral_mm, float)[1:4]
         self.pending: set[int] = set()  # robots with messages in ``out``
         # --- per-robot arrays (RAM) ---
         z, zi = np.zeros, np.zeros
@@ -316,7 +314,6 @@ class Firmware(HostLink, Procedures):
     def reset_edges(self, i: int) -> None:
         """Forget robot ``i``'s tick-sensor state: its next sample sets it without an edge."""
         self._fresh[i] = True
-        self._any_fresh = True
 
     # -------------------------------------------------------------------------- control loop
     def _kernel_state(self) -> tuple:
@@ -374,19 +371,16 @@ class Firmware(HostLink, Procedures):
             self._refresh()
         self.readings = readings
         sc, cc = self._sc, self._cc
-        any_ticks = self._any_ticks
         gates = (
             int(step), self.config.control_period_ms, self._n_run, sc[STEER_LINE] > 0,
             sc[STEER_LINE] == self.n, sc[STEER_HEADING] > 0, cc[CHECK_LEG] > 0,
-            sc[STEER_TURN] > 0, cc[CHECK_TURN] > 0, self._any_leg, any_ticks,
+            sc[STEER_TURN] > 0, cc[CHECK_TURN] > 0, self._any_leg, self._any_ticks,
             cc[CHECK_SETTLE] > 0, sc[STEER_LINE] > 0 and step % 5 == 0,
         )  # fmt: skip
         flagged = control_period(
             self._state, hw_counts, edge_age, readings, gates, self._consts,
             self.commands, self._events,
         )  # fmt: skip
-        if any_ticks:
-            self._any_fresh = False
         if flagged:
             idx = np.flatnonzero(self._events)
             bits = self._events[idx]
