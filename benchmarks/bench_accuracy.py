@@ -1,24 +1,24 @@
 r"""Calibration accuracy (figure 4) and odometry improvement (figure 5) over a simulated fleet.
 
 Every robot of a fleet drawn from the default tolerances runs a **full default campaign**
-(:class:`~odocal.coordinator.plan.CampaignConfig` defaults: baseline 10 linear + 5 CW + 5 CCW
-UMBmark runs of 2 laps, 10 circuit runs 5 + 5, then the joint estimate applied and the baseline
+(:class:`~odocal.coordinator.campaign.plan.CampaignConfig` defaults: baseline 10 linear + 5 CW + 5
+CCW UMBmark runs of 2 laps, 10 circuit runs 5 + 5, then the joint estimate applied and the baseline
 tests again) in the simulator, without the bus: :meth:`odocal.simswarm.fleet.Fleet.run_procedure`
 drives one run on every robot at once through its serial port (telemetry off), and each robot's
 frames are assembled into a bus ``RunResult`` by the agent's own
 :class:`~odocal.agent.assembly.RunAssembly`. The UMBmark end poses are the simulated operator's
 measurements (ruler and angle-gauge noise). From there it is the coordinator's code path:
-:class:`~odocal.coordinator.analysis.StoredRun` records → :func:`analysis.build_campaign`
+:class:`~odocal.coordinator.results.document.StoredRun` records → :func:`analysis.build_campaign`
 (baseline + calibration) → :func:`analysis.estimate_all` (``seed``, ``umbmark`` with the mean
 radius from the linear tests, ``joint``; track-scale uncertainty as configured) → the joint
 estimate quantised and written with ``ParamsSet`` → post-calibration runs →
 :func:`analysis.phase_summary` for the before/after statistics.
 
 Figure 4 (per estimator and parameter): RMS error against the truth, in µm, beside the
-Cramér–Rao bound (:func:`odocal.coordinator.bounds.crlb`, evaluated per robot at its truth and
-averaged as an RMS) of the data the estimator uses (seed: circuit; umbmark: UMBmark + linear;
-joint: everything) and of the whole campaign; ``rms_over_crlb`` = RMS error / bound (1 is the
-best any unbiased estimator can do under the stated noise model), and the coverage of the
+Cramér–Rao bound (:func:`odocal.coordinator.estimation.bounds.crlb`, evaluated per robot at its
+truth and averaged as an RMS) of the data the estimator uses (seed: circuit; umbmark: UMBmark +
+linear; joint: everything) and of the whole campaign; ``rms_over_crlb`` = RMS error / bound (1 is
+the best any unbiased estimator can do under the stated noise model), and the coverage of the
 reported 95 % intervals. Truth is compared in the firmware's counts-per-rev units
 (R · C_firmware / C_true; the firmware's 358.3 against the true 358.331), which is what the
 robot's odometry needs; L is unaffected.
@@ -46,10 +46,12 @@ import numpy as np
 
 from benchmarks import Figure, benchmark
 from odocal.agent.assembly import DIRECTION_CODE, PROCEDURE_CODE, RunAssembly
-from odocal.coordinator import analysis as A
-from odocal.coordinator.bounds import crlb
-from odocal.coordinator.plan import CampaignConfig, phase_runs
-from odocal.coordinator.runs import PARAM_NAMES, CampaignDesign
+from odocal.coordinator.campaign.plan import CampaignConfig, phase_runs
+from odocal.coordinator.estimation.bounds import crlb
+from odocal.coordinator.estimation.estimate import estimate_all
+from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
+from odocal.coordinator.estimation.records import PARAM_NAMES, CampaignDesign
+from odocal.coordinator.results.document import phase_summary
 from odocal.schemas import bus as B
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
@@ -74,7 +76,7 @@ class FleetCampaign:
 
     fleet: Fleet
     config: CampaignConfig
-    runs: dict[str, list[A.StoredRun]] = field(default_factory=dict)
+    runs: dict[str, list[StoredRun]] = field(default_factory=dict)
     estimates: dict[str, dict[str, object]] = field(default_factory=dict)
     applied: dict[str, RobotParams] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
@@ -133,7 +135,7 @@ def _drive_phase(
                     asm.on_result(msg, 1.0)
             m = meas.get((rid, run_id + i))
             md = {"x_mm": m.x_mm, "y_mm": m.y_mm, "theta_deg": m.theta_deg} if m else None
-            fc.runs[rid].append(A.StoredRun(phase, asm.finish(1.0), md))
+            fc.runs[rid].append(StoredRun(phase, asm.finish(1.0), md))
     return base + len(specs[fleet.ids[0]]) * stride
 
 
@@ -197,8 +199,8 @@ def simulate(
     base = _drive_phase(fc, "calibration", params, base)
     t1 = time.perf_counter()
     for rid in fleet.ids:
-        camp = A.build_campaign(fc.runs[rid], ["baseline", "calibration"], 150.0, cfg.track_scale)
-        ests = A.estimate_all(camp, scale_sd=cfg.track_scale_sd)
+        camp = robot_runs(fc.runs[rid], ["baseline", "calibration"], 150.0, cfg.track_scale)
+        ests = estimate_all(camp, scale_sd=cfg.track_scale_sd)
         fc.estimates[rid] = ests
         joint = ests["joint"]
         new = nominal.with_dimensions(
@@ -296,8 +298,8 @@ def improvement(fc: FleetCampaign) -> dict[str, float]:
     """Fleet before/after: mean |linear error| and E_max,syst (mm), ratios, per-robot medians."""
     lin_b, lin_a, e_b, e_a = [], [], [], []
     for rid in fc.fleet.ids:
-        before, _ = A.phase_summary(fc.runs[rid], "baseline")
-        after, _ = A.phase_summary(fc.runs[rid], "post")
+        before, _ = phase_summary(fc.runs[rid], "baseline")
+        after, _ = phase_summary(fc.runs[rid], "post")
         lin_b.append(np.mean(np.abs(before["linear_error_mm"])))
         lin_a.append(np.mean(np.abs(after["linear_error_mm"])))
         e_b.append(before["umbmark"]["e_max_syst_mm"])

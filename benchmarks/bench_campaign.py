@@ -269,9 +269,10 @@ def _from_outputs(out: Path) -> dict:
 def time_estimation(store_path: str | Path, campaign_id: str) -> dict:
     """Re-run what the coordinator computes from the store: per robot ``build_campaign`` +
     ``estimate_all`` (its ``_estimate``), then the whole ``results.json`` (``campaign_results``)."""
-    from odocal.coordinator import analysis as A
-    from odocal.coordinator.campaign import campaign_results, stored_runs
-    from odocal.coordinator.plan import CampaignConfig
+    from odocal.coordinator.campaign.plan import CampaignConfig
+    from odocal.coordinator.estimation.estimate import estimate_all
+    from odocal.coordinator.estimation.inputs import robot_runs
+    from odocal.coordinator.results.from_store import campaign_results, stored_runs
     from odocal.coordinator.store import Store
 
     with Store(store_path) as store:
@@ -283,8 +284,8 @@ def time_estimation(store_path: str | Path, campaign_id: str) -> dict:
         for rid in robots:
             runs = stored_runs(store, campaign_id, rid)
             sim_ms += sum(max(0, r.result.t_end_ms - r.result.t_start_ms) for r in runs)
-            c = A.build_campaign(runs, ["baseline", "calibration"], 150.0, cfg.track_scale)
-            A.estimate_all(c, scale_sd=cfg.track_scale_sd)
+            c = robot_runs(runs, ["baseline", "calibration"], 150.0, cfg.track_scale)
+            estimate_all(c, scale_sd=cfg.track_scale_sd)
         t1 = time.perf_counter()
         campaign_results(store, campaign_id, camp["fleet"])
         t2 = time.perf_counter()

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import Figure, benchmark
-from odocal.coordinator.rerun_log import FleetRecorder, SinkSpec
+from odocal.coordinator.recording.recorder import FleetRecorder, SinkSpec
 from odocal.schemas.scenario import Motion
 from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare
 

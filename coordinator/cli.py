@@ -16,9 +16,9 @@ from pathlib import Path
 import zenoh
 
 from odocal.agent import zsession
-from odocal.coordinator.export import FORMATS, export
-from odocal.coordinator.plan import CampaignConfig
-from odocal.coordinator.rerun_log import add_rerun_arguments
+from odocal.coordinator.campaign.plan import CampaignConfig
+from odocal.coordinator.recording.recorder import add_rerun_arguments
+from odocal.coordinator.results.export import FORMATS, export
 from odocal.coordinator.store import Store, StoreError
 
 DEFAULT_OUT = "odocal-out"
@@ -192,9 +192,9 @@ def cmd_status(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from odocal.coordinator.campaign import campaign_results
-    from odocal.coordinator.fleet_run import write_results
-    from odocal.coordinator.report import write_report
+    from odocal.coordinator.results.document import write_results
+    from odocal.coordinator.results.from_store import campaign_results
+    from odocal.coordinator.results.report import write_report
 
     with _open_store(args.store) as store:
         camp = store.campaign(args.campaign)
@@ -268,7 +268,7 @@ def _publish_params(args, robot: str, params) -> None:
 
 
 def cmd_measure(args) -> int:
-    from odocal.coordinator.operator import MeasurementRecord, load_measurements
+    from odocal.coordinator.campaign.operator import MeasurementRecord, load_measurements
     from odocal.schemas import bus
     from odocal.schemas.keys import Keys
 
@@ -299,14 +299,14 @@ def cmd_measure(args) -> int:
 
 
 def cmd_tracks(args) -> int:
-    from odocal.schemas import tracks as T
+    from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for name, track in (
-        ("circuit", T.Circuit(straight_mm=args.straight, arc_radius_mm=args.arc_radius)),
-        ("strip", T.LinearStrip(length_mm=args.strip)),
-        ("square", T.UMBmarkSquare(side_mm=args.side)),
+        ("circuit", Circuit(straight_mm=args.straight, arc_radius_mm=args.arc_radius)),
+        ("strip", LinearStrip(length_mm=args.strip)),
+        ("square", UMBmarkSquare(side_mm=args.side)),
     ):
         path = out / f"{name}.svg"
         path.write_text(track.to_svg())
@@ -372,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         if args.cmd == "run-fleet":
-            from odocal.coordinator.fleet_run import run_fleet
+            from odocal.coordinator.app import run_fleet
 
             return run_fleet(args)
         return {

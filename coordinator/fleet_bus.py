@@ -61,14 +61,12 @@ class FleetBus:
         session: zenoh.Session,
         fleet: str,
         params_source: Callable[[str], RobotParams | None] | None = None,
-        campaign_id: str = "",
     ) -> None:
         self.session = session
         self.client = BusClient(session, fleet, name="coordinator")
         self.keys = self.client.keys
         self.decoder = self.client.decoder
         self.fleet = fleet
-        self.campaign_id = campaign_id
         self._params_source = params_source or (lambda _rid: None)
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)  # robots, parameters in force, closing
@@ -84,7 +82,6 @@ class FleetBus:
         self.on_measurement: list[Callable[[bus.Measurement], None]] = []
         self.on_telemetry: list[Callable[[bus.TelemetryBatch], None]] = []
         self.on_truth: list[Callable[[bus.TruthBatch], None]] = []
-        self.on_alive: list[Callable[[str, bool], None]] = []
         self.client.watch_robots(self._on_alive)
         self.client.subscribe_ordered(
             {
@@ -126,8 +123,6 @@ class FleetBus:
                 self._robot_cond(robot).notify_all()
             self._cond.notify_all()
         log.info("robot %s %s", robot, "joined" if up else "left")
-        for hook in self.on_alive:
-            hook(robot, up)
 
     def _hooks(self, hooks: list, *args) -> None:
         """Run hooks; one that raises (e.g. a full store) is logged and does not keep the
@@ -268,10 +263,6 @@ class FleetBus:
     def wait_measurement(self, run_id: str, robot: str, timeout: float) -> bus.Measurement | None:
         """The run's end-pose measurement (already received ones are returned at once)."""
         return self._wait_keyed(self._measures, run_id, robot, timeout)
-
-    def discard_result(self, run_id: str) -> None:
-        with self._cond:
-            self._results.pop(run_id, None)
 
     # --- parameters ----------------------------------------------------------------------------
     def publish_params(self, robot: str, params: RobotParams) -> None:

@@ -6,8 +6,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from odocal.coordinator import bounds as B
-from odocal.coordinator.runs import CampaignDesign, CircuitTrack, NoiseModel
+from odocal.coordinator.estimation import bounds as B
+from odocal.coordinator.estimation.records import CampaignDesign, CircuitTrack, NoiseModel
 
 DESIGN = CampaignDesign()
 

@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from odocal.coordinator.export import FORMATS, export
+from odocal.coordinator.results.export import FORMATS, export
 from odocal.schemas.params import Provenance, datasheet
 
 P = datasheet().with_dimensions(

@@ -29,9 +29,9 @@ import pytest
 
 from odocal.agent import zsession as Z
 from odocal.agent.bridge import Agent
-from odocal.coordinator.campaign import CampaignRunner, RobotFailed
+from odocal.coordinator.campaign.plan import CampaignConfig, phase_runs
+from odocal.coordinator.campaign.runner import CampaignRunner, RobotFailed
 from odocal.coordinator.fleet_bus import FleetBus
-from odocal.coordinator.plan import CampaignConfig, phase_runs
 from odocal.coordinator.store import Store, StoreError
 from odocal.schemas import bus
 from odocal.simswarm import transport

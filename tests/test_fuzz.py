@@ -36,10 +36,10 @@ from hypothesis import strategies as st
 from odocal.agent import busclient as BC
 from odocal.agent import zsession as Z
 from odocal.agent.bridge import Agent, Refused
-from odocal.coordinator.campaign import CampaignRunner, RobotFailed
+from odocal.coordinator.campaign.operator import load_measurements
+from odocal.coordinator.campaign.plan import CampaignConfig
+from odocal.coordinator.campaign.runner import CampaignRunner, RobotFailed
 from odocal.coordinator.fleet_bus import FleetBus
-from odocal.coordinator.operator import load_measurements
-from odocal.coordinator.plan import CampaignConfig
 from odocal.coordinator.store import Store
 from odocal.schemas import bus as B
 from odocal.schemas import params as P

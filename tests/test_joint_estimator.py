@@ -6,16 +6,16 @@ import msgspec
 import numpy as np
 import pytest
 
-from odocal.coordinator import synthetic as S
-from odocal.coordinator.joint_estimator import JointProblem, joint_estimate
-from odocal.coordinator.runs import (
-    Campaign,
+from odocal.coordinator.estimation import synthetic as S
+from odocal.coordinator.estimation.joint import JointProblem, joint_estimate
+from odocal.coordinator.estimation.records import (
     CampaignDesign,
     CircuitTrack,
     NoiseModel,
+    RobotRuns,
     SegmentCounts,
 )
-from odocal.coordinator.seed_estimator import seed_estimate
+from odocal.coordinator.estimation.seed import seed_estimate
 
 NOISE = NoiseModel()
 TRUTH = (16.21, 16.27, 42.95)
@@ -79,7 +79,7 @@ def test_circuit_residual_covariance_matches_the_noise_it_models(noise):
     runs = tuple(
         S.circuit_run(rng, TRUTH, d, noise=noise) for d in ("ccw", "cw") for _ in range(1500)
     )
-    prob = JointProblem(Campaign(circuits=runs), noise)
+    prob = JointProblem(RobotRuns(circuits=runs), noise)
     blk = prob.blocks[0]
     p = np.array(TRUTH)[None]
     res = blk.residuals(p)[0]
@@ -110,7 +110,7 @@ def test_table_one_robots_are_measured(truth):
 def test_works_without_the_circuit():
     """UMBmark + linear only: an estimate independent of the circuit."""
     camp = S.campaign(np.random.default_rng(2), TRUTH)
-    est = joint_estimate(Campaign(linears=camp.linears, umbmarks=camp.umbmarks), noise=NOISE)
+    est = joint_estimate(RobotRuns(linears=camp.linears, umbmarks=camp.umbmarks), noise=NOISE)
     assert np.all(np.abs(np.array(est.values) - TRUTH) < 4 * np.array(est.se))
 
 
@@ -136,7 +136,7 @@ def test_group_scaling_reweights_only_the_data_type_that_is_noisier_than_stated(
 
 def test_empty_campaign_is_an_error():
     with pytest.raises(ValueError):
-        joint_estimate(Campaign())
+        joint_estimate(RobotRuns())
 
 
 def _study(n_seeds: int, seed0: int):

@@ -7,8 +7,8 @@ from collections import Counter
 
 import pytest
 
-from odocal.coordinator.plan import CampaignConfig, parse_tracks, phase_runs
-from odocal.coordinator.track_pool import TrackPool, TrackSlot
+from odocal.coordinator.campaign.plan import CampaignConfig, parse_tracks, phase_runs
+from odocal.coordinator.campaign.track_pool import TrackPool, TrackSlot
 
 
 def test_default_plan_is_the_seeds():

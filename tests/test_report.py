@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from odocal.coordinator.report import write_report
+from odocal.coordinator.results.report import write_report
 
 
 def _results(rng: np.random.Generator) -> dict:

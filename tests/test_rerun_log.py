@@ -14,8 +14,8 @@ import pyarrow as pa
 import pytest
 import rerun as rr
 
-from odocal.coordinator.rerun_log import FleetRecorder, recording_id_for
-from odocal.coordinator.rerun_sinks import (
+from odocal.coordinator.recording.recorder import FleetRecorder, recording_id_for
+from odocal.coordinator.recording.sinks import (
     RerunSinkError,
     SinkSpec,
     add_rerun_arguments,
@@ -296,7 +296,7 @@ def test_serve_binds_loopback_and_still_saves(tmp_path):
 
 SIGTERM_CHILD = """
 import os, signal, sys, numpy as np
-from odocal.coordinator.rerun_log import FleetRecorder, SinkSpec
+from odocal.coordinator.recording.recorder import FleetRecorder, SinkSpec
 rec = FleetRecorder("c-term", SinkSpec("save", path=sys.argv[1]))
 t = np.arange(500) * 0.01
 rec.log_run("A", 1, phase="baseline", procedure="linear", t_s=t, odom_xyth=np.zeros((500, 3)))
@@ -322,7 +322,7 @@ def test_same_campaign_same_recording():
 def test_screenshot_shows_the_floor(saved, tmp_path):
     import matplotlib.image as mpimg
 
-    from odocal.coordinator.rerun_screenshot import screenshot
+    from odocal.coordinator.recording.screenshot import screenshot
 
     png = screenshot(saved[0], tmp_path / "floor.png", tab="floor")
     im = mpimg.imread(png)[..., :3]
@@ -332,7 +332,7 @@ def test_screenshot_shows_the_floor(saved, tmp_path):
 
 
 def test_from_telemetry_recovers_speeds_and_units():
-    from odocal.coordinator.rerun_entities import from_telemetry
+    from odocal.coordinator.recording.entities import from_telemetry
     from odocal.schemas.params import STANDARD_COUNTS_PER_REV as C
 
     t_ms = np.arange(0, 2000, 100)
@@ -365,7 +365,7 @@ def test_ticks_default_to_odometry_at_the_edges(tmp_path):
 
 CONNECT_CHILD = """
 import sys, numpy as np
-from odocal.coordinator.rerun_log import FleetRecorder, SinkSpec
+from odocal.coordinator.recording.recorder import FleetRecorder, SinkSpec
 url, robot, run_id = sys.argv[1], sys.argv[2], int(sys.argv[3])
 rec = FleetRecorder("c-shared", SinkSpec("connect", url=url))
 t = np.arange(80) * 0.1
@@ -376,7 +376,7 @@ rec.close()
 
 @pytest.mark.skipif(not RERUN_CLI.exists(), reason="rerun CLI not in the venv")
 def test_two_processes_connect_into_one_recording(tmp_path):
-    from odocal.coordinator.rerun_sinks import is_listening, rerun_binary, stop_process
+    from odocal.coordinator.recording.sinks import is_listening, rerun_binary, stop_process
 
     port, recv = free_port("127.0.0.1"), tmp_path / "received.rrd"
     cmd = [rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)]

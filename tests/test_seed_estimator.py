@@ -8,15 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from odocal.coordinator import synthetic as S
-from odocal.coordinator.runs import (
+from odocal.coordinator.estimation import synthetic as S
+from odocal.coordinator.estimation.records import (
     CircuitRun,
     CircuitTrack,
     NoiseModel,
     SegmentCounts,
     direction_sign,
 )
-from odocal.coordinator.seed_estimator import seed_estimate, seed_run_estimate
+from odocal.coordinator.estimation.seed import seed_estimate, seed_run_estimate
 from odocal.schemas import kinematics as K
 
 NOISE = NoiseModel()

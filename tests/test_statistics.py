@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from odocal.coordinator import statistics as ST
-from odocal.coordinator import synthetic as S
-from odocal.coordinator.joint_estimator import joint_estimate
-from odocal.coordinator.runs import default_nominal
-from odocal.coordinator.seed_estimator import seed_estimate
+from odocal.coordinator.estimation import statistics as ST
+from odocal.coordinator.estimation import synthetic as S
+from odocal.coordinator.estimation.joint import joint_estimate
+from odocal.coordinator.estimation.records import default_nominal
+from odocal.coordinator.estimation.seed import seed_estimate
 
 
 def test_before_after_linear_error_as_the_seed_reports_it():

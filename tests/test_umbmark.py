@@ -8,9 +8,9 @@ import msgspec
 import numpy as np
 import pytest
 
-from odocal.coordinator import synthetic as S
-from odocal.coordinator import umbmark as U
-from odocal.coordinator.runs import NoiseModel, UmbmarkRun, default_nominal
+from odocal.coordinator.estimation import synthetic as S
+from odocal.coordinator.estimation import umbmark as U
+from odocal.coordinator.estimation.records import NoiseModel, UmbmarkRun, default_nominal
 
 NOM = default_nominal()
 NOISE = NoiseModel()

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats
 
-from odocal.coordinator.runs import PARAM_NAMES, DimensionEstimate, UmbmarkRun
+from odocal.coordinator.estimation.records import PARAM_NAMES, DimensionEstimate, UmbmarkRun
 
 
 class TestResult(msgspec.Struct, frozen=True, kw_only=True):

@@ -13,7 +13,8 @@ optional), ``laps`` laps. The true motion integrates those counts with the TRUE 
 the exact arc update of :mod:`odocal.schemas.kinematics` (exact, because each segment keeps a
 constant count ratio). Noise enters as extra wheel travel (slip) per segment and an extra
 heading (scrub) after each turn; the end-pose covariance is that noise propagated through the
-linearised model plus the measurement noise (:class:`~odocal.coordinator.runs.NoiseModel`).
+linearised model plus the measurement noise
+(:class:`~odocal.coordinator.estimation.records.NoiseModel`).
 
 Borenstein & Feng's correction, reconciled with odocal's frame
 --------------------------------------------------------------
@@ -70,7 +71,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 
-from odocal.coordinator.runs import (
+from odocal.coordinator.estimation.records import (
     DimensionEstimate,
     Direction,
     LinearRun,
@@ -79,7 +80,7 @@ from odocal.coordinator.runs import (
     direction_sign,
     make_estimate,
 )
-from odocal.schemas import kinematics as K
+from odocal.schemas import kinematics
 from odocal.schemas.params import RobotParams
 
 FloatArray = NDArray[np.float64]
@@ -160,9 +161,11 @@ def end_pose_error(
     th0 = start_heading(run.direction)
     start = np.zeros(dl.shape[:-1] + (3,))
     start[..., 2] = th0
-    end = K.integrate_arcs(start, all_l, all_r, d[..., 2])[..., -1, :]
+    end = kinematics.integrate_arcs(start, all_l, all_r, d[..., 2])[..., -1, :]
     th_nom = th0 + direction_sign(run.direction) * (np.pi / 2) * n_turns(run)
-    return np.stack([end[..., 0], end[..., 1], K.wrap_angle(end[..., 2] - th_nom)], axis=-1)
+    return np.stack(
+        [end[..., 0], end[..., 1], kinematics.wrap_angle(end[..., 2] - th_nom)], axis=-1
+    )
 
 
 def noise_variances(dims: ArrayLike, run: UmbmarkRun, noise: NoiseModel) -> FloatArray:
@@ -188,7 +191,7 @@ def end_pose_covariance(dims: ArrayLike, run: UmbmarkRun, noise: NoiseModel) -> 
         pert[0, idx, j, idx, j] = h[j]
         pert[1, idx, j, idx, j] = -h[j]
     out = end_pose_error(d, run, pert.reshape(2, n * 3, n, 3))  # (2, 3n, 3)
-    out[..., 2] = K.wrap_angle(out[..., 2])
+    out[..., 2] = kinematics.wrap_angle(out[..., 2])
     jac = ((out[0] - out[1]) / (2 * np.tile(h, n))[:, None]).T  # (3, 3n)
     cov = (jac * var.reshape(-1)) @ jac.T
     return cov + np.diag([noise.ruler_sd_mm**2, noise.ruler_sd_mm**2, noise.angle_gauge_sd_rad**2])

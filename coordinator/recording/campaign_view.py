@@ -2,8 +2,8 @@
 
 The :class:`~odocal.coordinator.fleet_bus.FleetBus` hooks feed this adapter telemetry and
 (simulation) truth batches as they arrive; they are buffered per run and, when the run's
-result comes in, handed to :class:`~odocal.coordinator.rerun_log.FleetRecorder` as one batch
-(whole strips and ``send_columns``; never per-sample logging).
+result comes in, handed to :class:`~odocal.coordinator.recording.recorder.FleetRecorder` as one
+batch (whole strips and ``send_columns``; never per-sample logging).
 
 Frames: a robot's odometry is relative to its start pose; it is drawn on the printed track by
 composing it with the track's nominal start pose for the run's direction
@@ -21,9 +21,9 @@ from collections import defaultdict
 
 import numpy as np
 
-from odocal.coordinator.rerun_log import FleetRecorder
+from odocal.coordinator.recording.recorder import FleetRecorder
 from odocal.schemas import bus
-from odocal.schemas import tracks as T
+from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare, pose_track_to_world
 
 TRACK_NAME = {"circuit": "circuit/0", "linear": "linear/0", "umbmark": "umbmark/0"}
 
@@ -31,9 +31,9 @@ TRACK_NAME = {"circuit": "circuit/0", "linear": "linear/0", "umbmark": "umbmark/
 def default_tracks(arc_radius_mm: float = 150.0) -> dict[str, object]:
     """The three printed tracks of a campaign, as drawn on the floor view."""
     return {
-        "circuit/0": T.Circuit(arc_radius_mm=arc_radius_mm),
-        "linear/0": T.LinearStrip(),
-        "umbmark/0": T.UMBmarkSquare(),
+        "circuit/0": Circuit(arc_radius_mm=arc_radius_mm),
+        "linear/0": LinearStrip(),
+        "umbmark/0": UMBmarkSquare(),
     }
 
 
@@ -99,7 +99,7 @@ class CampaignRerun:
         track_name = TRACK_NAME.get(r.procedure, f"{r.procedure}/0")
         track = self.tracks.get(track_name)
         if track is not None:
-            odom = T.pose_track_to_world(odom, track.start_pose(r.direction))
+            odom = pose_track_to_world(odom, track.start_pose(r.direction))
         counts = np.c_[col("counts_left"), col("counts_right")]
         t_s = t_ms / 1000.0  # the robot's own clock: monotonic per robot, shared in simulation
         sensors = np.concatenate([np.asarray(b.sensors, float).reshape(-1, 5) for b in tel])[order]

@@ -1,11 +1,13 @@
 """Run one calibration campaign over the fleet on the bus.
 
-Each robot gets a worker thread that walks the seed's protocol (:mod:`odocal.coordinator.plan`):
-baseline → calibration → estimate → apply → post-calibration. Tracks are shared through a
-:class:`~odocal.coordinator.track_pool.TrackPool`. A run that fails or aborts is retried up to
-``max_attempts`` times; then the robot is marked failed with the reason and the others carry
-on. Everything is written to the :class:`~odocal.coordinator.store.Store` before it is acted on:
-results and events by the bus hooks as they arrive, run states by the workers.
+Each robot gets a worker thread that walks the seed's protocol
+(:mod:`~odocal.coordinator.campaign.plan`): baseline → calibration → estimate → apply
+(:mod:`~odocal.coordinator.campaign.apply`) → post-calibration. Tracks are shared through a
+:class:`~odocal.coordinator.campaign.track_pool.TrackPool`. Each run is tried until it
+completes or its :class:`~odocal.coordinator.campaign.retry.RetryBudget` is spent; then the
+robot is marked failed with the reason and the others carry on. Everything is written to the
+:class:`~odocal.coordinator.store.Store` before it is acted on: results and events by the bus
+hooks as they arrive, run states by the workers.
 
 Resuming (``run-fleet --resume``) re-creates the workers; each skips the runs the store holds
 as ``completed`` (each exactly once), reuses stored estimates and parameter approvals, and
@@ -22,26 +24,21 @@ from dataclasses import dataclass, field
 
 import msgspec
 
-from odocal.coordinator import analysis as A
+from odocal.coordinator.campaign.apply import ApplyError, ParamsApplier
+from odocal.coordinator.campaign.operator import AutoOperator, Operator
+from odocal.coordinator.campaign.plan import PHASES, CampaignConfig, RunSpec, phase_runs
+from odocal.coordinator.campaign.retry import COMPLETED, Outcome, RetryBudget, failed, refused
+from odocal.coordinator.campaign.track_pool import TrackPool, TrackSlot
+from odocal.coordinator.estimation.estimate import estimate_all
+from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
 from odocal.coordinator.fleet_bus import FleetBus, RobotLost
-from odocal.coordinator.operator import AutoOperator, Operator
-from odocal.coordinator.plan import PHASES, CampaignConfig, RunSpec, phase_runs
-from odocal.coordinator.seed_estimator import seed_estimate
+from odocal.coordinator.results.document import estimate_to_dict
+from odocal.coordinator.results.from_store import campaign_results, stored_runs
 from odocal.coordinator.store import Store, StoreError
-from odocal.coordinator.track_pool import TrackPool, TrackSlot
 from odocal.schemas import bus
-from odocal.schemas.params import ParamsError, Provenance, RobotParams
-from odocal.schemas.serial_protocol import quantize_params
+from odocal.schemas.params import RobotParams
 
 log = logging.getLogger(__name__)
-
-#: How often a run may be refused because its robot's cable or agent is away (``no_agent``,
-#: ``disconnected``) or because the robot or the bus was slow (``timeout``, ``busy``) without
-#: that counting as an attempt (each wait is bounded by the runner's reconnect timeout, or by
-#: stopping the robot and waiting 30 s for it to be idle).
-AWAY_LIMIT = 10
-AWAY = ("disconnected", "no_agent")  # refusals while the robot's cable or agent is away
-NOT_STARTED = (*AWAY, "busy", "timeout")  # refusals that cost no attempt (see AWAY_LIMIT)
 
 
 class RobotFailed(RuntimeError):
@@ -103,6 +100,7 @@ class CampaignRunner:
         self.arc_radius_mm = arc_radius_mm
         self.reconnect_timeout_s = reconnect_timeout_s
         self.pool = TrackPool(config.tracks)
+        self.applier = ParamsApplier(store, fleet_bus, fleet, campaign_id, config.estimator)
         self.progress = Progress()
         self._on_change = on_change or (lambda _p: None)
         #: called once every robot's runs are over, before the results are computed
@@ -268,80 +266,82 @@ class CampaignRunner:
         return p
 
     def _do_run(self, spec: RunSpec, slot: TrackSlot) -> None:
+        """Try ``spec`` until it completes or its :class:`RetryBudget` is spent."""
+        budget = RetryBudget(self.cfg.max_attempts)
+        while not budget.exhausted:
+            outcome = self._attempt(spec, slot)
+            if outcome.kind == "completed":
+                return
+            self.store.abort_run(spec.run_id, outcome.reason)
+            costly = budget.charge(outcome)
+            if costly:
+                log.warning("%s attempt %d: %s", spec.run_id, budget.attempts, outcome.reason)
+            else:
+                log.warning("%s: %s; not an attempt, retrying", spec.run_id, outcome.reason)
+            if outcome.kind == "refused":
+                self._after_refusal(spec, outcome, costly)
+        last = budget.last.reason if budget.last else ""
+        raise RobotFailed(f"{spec.run_id}: {self.cfg.max_attempts} attempts failed, last: {last}")
+
+    def _attempt(self, spec: RunSpec, slot: TrackSlot) -> Outcome:
+        """One try of ``spec``: place the robot, start the run, wait for its result."""
         rid, run_id = spec.robot_id, spec.run_id
-        reason = ""
-        attempt = away = 0
-        while attempt < self.cfg.max_attempts:
-            attempt += 1
-            if not self.bus.wait_alive(rid, self.reconnect_timeout_s):
-                raise RobotFailed(f"agent not on the bus for {self.reconnect_timeout_s:.0f} s")
-            self.operator.place(spec, slot)
-            params = self._in_force(rid)
-            self.store.start_run(run_id, params.version if params else None)
-            cmd = bus.RunCmd(
-                run_id=run_id,
-                procedure=spec.procedure,
-                direction=spec.direction,
-                laps=spec.laps,
-                speed_mm_s=self.cfg.speed_mm_s,
-                size_mm=spec.size_mm,
-                telemetry_period_ms=self.cfg.telemetry_period_ms,
-                start_on_button=self.operator.wants_button,
+        if not self.bus.wait_alive(rid, self.reconnect_timeout_s):
+            raise RobotFailed(f"agent not on the bus for {self.reconnect_timeout_s:.0f} s")
+        self.operator.place(spec, slot)
+        params = self._in_force(rid)
+        self.store.start_run(run_id, params.version if params else None)
+        reply = self.bus.run(rid, self._run_cmd(spec))
+        if reply.status != "accepted":
+            return refused(reply.code, reply.reason)
+        try:
+            result = self.bus.wait_result(
+                run_id, rid, self.cfg.run_timeout_s, serial_run_id=reply.serial_run_id or None
             )
-            reply = self.bus.run(rid, cmd)
-            if reply.status != "accepted":
-                reason = f"run refused ({reply.code}): {reply.reason}"
-                self.store.abort_run(run_id, reason)
-                if reply.code in ("busy", "timeout"):
-                    # slow, not broken: the robot may be running an earlier attempt whose
-                    # acceptance came too late (a loaded bus); stop it, wait until it is idle
-                    self.bus.stop(rid, "coordinator: robot busy before a new run")
-                    self.bus.wait_idle(rid, 30.0)
-                if reply.code in NOT_STARTED and away < AWAY_LIMIT:
-                    # the run never started (or was stopped): no attempt, at most AWAY_LIMIT
-                    # times for a robot that keeps flapping or stays slow
-                    away += 1
-                    attempt -= 1
-                    log.warning("%s: %s; not an attempt, retrying", run_id, reason)
-                    if reply.code in AWAY and not self._wait_reachable(
-                        rid, self.reconnect_timeout_s
-                    ):  # the cable or the agent is away: wait for it
-                        if self._stop.is_set():
-                            raise RobotFailed("campaign aborted")
-                        raise RobotFailed(f"{run_id}: {reason}, and not back within "
-                                          f"{self.reconnect_timeout_s:.0f} s")  # fmt: skip
-                else:
-                    log.warning("%s attempt %d: %s", run_id, attempt, reason)
-                continue
-            try:
-                result = self.bus.wait_result(
-                    run_id, rid, self.cfg.run_timeout_s, serial_run_id=reply.serial_run_id or None
-                )
-            except RobotLost as exc:
-                reason = str(exc)
-                self.store.abort_run(run_id, reason)
-                log.warning("%s attempt %d: %s", run_id, attempt, reason)
-                continue
-            if result is None:
-                reason = f"no result within {self.cfg.run_timeout_s:.0f} s"
-                self.bus.stop(rid, "coordinator: run timed out")
-                self.bus.wait_idle(rid, 30.0)
-                self.store.abort_run(run_id, reason)
-                continue
-            if result.status != "completed":
-                reason = f"aborted: {result.abort_reason or 'unknown'}"
-                self.store.abort_run(run_id, reason)
-                log.warning("%s attempt %d: %s", run_id, attempt, reason)
-                continue
-            if spec.procedure == "umbmark" and not self._measured(spec):
-                reason = "no end-pose measurement"
-                self.store.abort_run(run_id, reason)
-                continue
-            if self.store.complete_run(run_id, self.bus_raw(result)):
-                self.progress.run_done()
-                self._changed()
+        except RobotLost as exc:
+            return failed(str(exc))
+        if result is None:
+            self.bus.stop(rid, "coordinator: run timed out")
+            self.bus.wait_idle(rid, 30.0)
+            return failed(f"no result within {self.cfg.run_timeout_s:.0f} s")
+        if result.status != "completed":
+            return failed(f"aborted: {result.abort_reason or 'unknown'}")
+        if spec.procedure == "umbmark" and not self._measured(spec):
+            return failed("no end-pose measurement")
+        if self.store.complete_run(run_id, self.bus_raw(result)):
+            self.progress.run_done()
+            self._changed()
+        return COMPLETED
+
+    def _run_cmd(self, spec: RunSpec) -> bus.RunCmd:
+        return bus.RunCmd(
+            run_id=spec.run_id,
+            procedure=spec.procedure,
+            direction=spec.direction,
+            laps=spec.laps,
+            speed_mm_s=self.cfg.speed_mm_s,
+            size_mm=spec.size_mm,
+            telemetry_period_ms=self.cfg.telemetry_period_ms,
+            start_on_button=self.operator.wants_button,
+        )
+
+    def _after_refusal(self, spec: RunSpec, outcome: Outcome, costly: bool) -> None:
+        """Make the robot ready for the next try after a refusal."""
+        rid = spec.robot_id
+        if outcome.code in ("busy", "timeout"):
+            # slow, not broken: the robot may be running an earlier attempt whose acceptance
+            # came too late (a loaded bus); stop it and wait until it is idle
+            self.bus.stop(rid, "coordinator: robot busy before a new run")
+            self.bus.wait_idle(rid, 30.0)
+        if costly or not outcome.robot_away:
             return
-        raise RobotFailed(f"{run_id}: {self.cfg.max_attempts} attempts failed, last: {reason}")
+        if not self._wait_reachable(rid, self.reconnect_timeout_s):
+            if self._stop.is_set():
+                raise RobotFailed("campaign aborted")
+            raise RobotFailed(
+                f"{spec.run_id}: {outcome.reason}, and not back within "
+                f"{self.reconnect_timeout_s:.0f} s"
+            )
 
     def _wait_reachable(self, rid: str, timeout: float) -> bool:
         """Until the robot's agent answers ``info`` with its serial link connected."""
@@ -375,114 +375,34 @@ class CampaignRunner:
         return m is not None or self.store.measurement(spec.run_id) is not None
 
     # --- estimation and parameters -----------------------------------------------------------
-    def stored_runs(self, rid: str) -> list[A.StoredRun]:
+    def stored_runs(self, rid: str) -> list[StoredRun]:
         return stored_runs(self.store, self.cid, rid)
 
     def _estimate(self, rid: str) -> dict:
         stored = self.store.estimates(self.cid, rid)
         if stored:
             return stored
-        camp = A.build_campaign(
+        camp = robot_runs(
             self.stored_runs(rid),
             ["baseline", "calibration"],
             self.arc_radius_mm,
             self.cfg.track_scale,
         )
-        ests = A.estimate_all(camp, scale_sd=self.cfg.track_scale_sd)
+        ests = estimate_all(camp, scale_sd=self.cfg.track_scale_sd)
         if not ests:
             raise RobotFailed("not enough completed runs to estimate anything")
         for name, e in ests.items():
-            self.store.put_estimate(self.cid, rid, name, A.estimate_to_dict(e))
+            self.store.put_estimate(self.cid, rid, name, estimate_to_dict(e))
         return self.store.estimates(self.cid, rid)
 
     def _apply(self, rid: str, estimates: dict) -> RobotParams:
-        name = self.cfg.estimator if self.cfg.estimator in estimates else "joint"
-        if name not in estimates:
-            name = next(iter(estimates))
-        est = A.estimate_from_dict(name, estimates[name])
         current = self._in_force(rid)
         if current is None:
             raise RobotFailed("parameters in force unknown (no info reply)")
-        existing = [
-            p for p in self.store.params_history(self.fleet, rid) if p.campaign_id == self.cid
-        ]
-        if existing and existing[-1].state in ("approved", "in_force"):
-            approved = existing[-1].params
-        else:
-            run_ids = tuple(r.run_id for r in self.store.runs(self.cid, rid, status="completed"))
-            try:
-                new = current.with_dimensions(
-                    *est.values,
-                    version=current.version + 1,
-                    provenance=Provenance(
-                        source="calibration", estimator=name, campaign=self.cid, run_ids=run_ids
-                    ),
-                )
-            except ParamsError as exc:
-                raise RobotFailed(f"estimate refused: {exc}") from None
-            approved = self.store.approve_params(self.fleet, rid, quantize_params(new), self.cid)
-        for _ in range(3):
-            self.bus.publish_params(rid, approved)
-            got = self.bus.wait_params_in_force(rid, approved.version, 20.0)
-            if got is not None:
-                if got.dimensions() != approved.dimensions() or got.version != approved.version:
-                    raise RobotFailed(f"robot reports other parameters in force: {got}")
-                self.store.mark_in_force(self.fleet, rid, approved.version)
-                return approved
-        raise RobotFailed(f"parameters v{approved.version} not confirmed in force by the agent")
+        try:
+            return self.applier.apply(rid, estimates, current)
+        except ApplyError as exc:
+            raise RobotFailed(str(exc)) from None
 
     def results(self) -> dict:
         return campaign_results(self.store, self.cid, self.fleet, self.arc_radius_mm)
-
-
-def stored_runs(store: Store, cid: str, rid: str) -> list[A.StoredRun]:
-    """A robot's completed runs with their measurements, decoded."""
-    out = []
-    for r in store.runs(cid, rid, status="completed"):
-        res = bus.decode(r.result, bus.RunResult)
-        out.append(A.StoredRun(r.phase, res, store.measurement(r.run_id)))
-    return out
-
-
-def campaign_results(store: Store, cid: str, fleet: str, arc_radius_mm: float = 150.0) -> dict:
-    """``results.json``'s content from what the store holds (also for ``report CAMPAIGN``)."""
-    robots: dict[str, dict] = {}
-    applied_dims: dict[str, tuple[float, float, float]] = {}
-    per_run: dict[str, dict[str, list[float]]] = {}
-    for row in store.robots(cid):
-        rid = row["robot_id"]
-        runs = stored_runs(store, cid, rid)
-        base_phase, base = A.phase_summary(runs, "baseline")
-        post_phase, post = A.phase_summary(runs, "post")
-        hist = [p for p in store.params_history(fleet, rid) if p.campaign_id == cid]
-        nominal = next((r.result.params for r in runs if r.phase == "baseline"), None)
-        applied = None
-        if hist and hist[-1].state == "in_force":
-            p = hist[-1].params
-            applied = {
-                **A.params_dims(p),
-                "version": p.version,
-                "estimator": p.provenance.estimator,
-            }
-            applied_dims[rid] = p.dimensions()
-        cal = A.build_campaign(runs, ["calibration"], arc_radius_mm)
-        if len(cal.circuits) >= 2:
-            seed = seed_estimate(cal.circuits)
-            per_run[rid] = {
-                n: [pr.dimensions()[k] for pr in seed.per_run] for k, n in enumerate(A.PARAM_NAMES)
-            }
-        robots[rid] = {
-            "status": row["status"],
-            "reason": row["reason"],
-            "nominal": A.params_dims(nominal),
-            "estimates": store.estimates(cid, rid),
-            "applied": applied,
-            "truth": row["truth"],
-            "phases": {"baseline": base_phase, "calibrated": post_phase},
-            "tests": A.robot_tests(base, post, base_phase, post_phase),
-            "runs": {
-                "completed": len(runs),
-                "failed": len(store.runs(cid, rid, status="failed")),
-            },
-        }
-    return A.results_document(cid, fleet, robots, A.fleet_section(applied_dims, per_run))

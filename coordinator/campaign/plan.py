@@ -6,7 +6,7 @@ Per robot, in order (counts are :class:`CampaignConfig` options; defaults are th
    UMBmark runs CW and as many CCW (``umbmark_laps`` laps of the square), on the parameters
    the robot has in force;
 2. ``calibration`` — ``circuit_runs_per_direction`` circuit runs CCW and as many CW;
-3. estimation and apply (not runs: see :mod:`odocal.coordinator.campaign`);
+3. estimation and apply (not runs: see :mod:`odocal.coordinator.campaign.runner`);
 4. ``post`` — the baseline tests again, on the new parameters.
 
 Run ids are ``<campaign>.<robot>.<phase>.<procedure>.<direction>.<ordinal>``: stable, so a

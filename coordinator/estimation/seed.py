@@ -51,7 +51,12 @@ from collections.abc import Sequence
 import msgspec
 import numpy as np
 
-from odocal.coordinator.runs import CircuitRun, DimensionEstimate, Direction, make_estimate
+from odocal.coordinator.estimation.records import (
+    CircuitRun,
+    DimensionEstimate,
+    Direction,
+    make_estimate,
+)
 
 
 class SeedRunEstimate(msgspec.Struct, frozen=True, kw_only=True):

@@ -2,12 +2,12 @@ r"""Synthetic run records from known dimensions under the stated noise model.
 
 Pure and seeded: every draw comes from the :class:`numpy.random.Generator` passed in. This is
 *not* the simulator (``odocal.simswarm`` simulates sensors, line following and motors); it
-draws exactly the noise :class:`~odocal.coordinator.runs.NoiseModel` states, so that the
-estimators' uncertainty claims and the Cramér–Rao bound can be checked against data whose
+draws exactly the noise :class:`~odocal.coordinator.estimation.records.NoiseModel` states, so that
+the estimators' uncertainty claims and the Cramér–Rao bound can be checked against data whose
 generating model is known. ``expected=True`` gives the noise-free (expected) records the bound
 is computed from.
 
-Circuit run (ticks :math:`T_0..T_3`, see :mod:`odocal.coordinator.runs`)
+Circuit run (ticks :math:`T_0..T_3`, see :mod:`odocal.coordinator.estimation.records`)
     :math:`\tau_k \sim N(0, \sigma_\tau^2)`, :math:`\psi_k \sim N(0, \sigma_\psi^2)` at every
     tick. The tick sensors lead the axle by a (``sensor_offset_mm``), so the sections are
     split the way a real robot splits them: with the lag angle :math:`\lambda =
@@ -33,8 +33,8 @@ Linear run
     carries the counts and the firmware's reported distance computed from them with the
     nominal parameters.
 UMBmark run
-    The firmware's counts (:func:`odocal.coordinator.umbmark.firmware_counts`), slip on every
-    segment, scrub after every turn, the exact end pose, plus ruler and angle-gauge noise.
+    The firmware's counts (:func:`odocal.coordinator.estimation.umbmark.firmware_counts`), slip on
+    every segment, scrub after every turn, the exact end pose, plus ruler and angle-gauge noise.
 """
 
 from __future__ import annotations
@@ -45,21 +45,21 @@ import msgspec
 import numpy as np
 from numpy.typing import ArrayLike
 
-from odocal.coordinator import umbmark as U
-from odocal.coordinator.runs import (
-    Campaign,
+from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation.records import (
     CampaignDesign,
     CircuitRun,
     CircuitTrack,
     Direction,
     LinearRun,
     NoiseModel,
+    RobotRuns,
     SegmentCounts,
     UmbmarkRun,
     default_nominal,
     direction_sign,
 )
-from odocal.schemas import kinematics as K
+from odocal.schemas import kinematics
 from odocal.schemas.params import RobotParams
 
 #: Default distance of the tick sensors ahead of the axle (the scenario's ``forward_offset_mm``).
@@ -208,18 +208,18 @@ def umbmark_run(
     )
     dims = np.asarray(truth, dtype=float)
     if expected:
-        end = U.end_pose_error(dims, run)
+        end = umbmark.end_pose_error(dims, run)
     else:
-        var = U.noise_variances(dims, run, noise)
+        var = umbmark.noise_variances(dims, run, noise)
         z = rng.standard_normal(var.shape) * np.sqrt(var)
-        end = U.end_pose_error(dims, run, z)
+        end = umbmark.end_pose_error(dims, run, z)
         meas = np.array([noise.ruler_sd_mm, noise.ruler_sd_mm, noise.angle_gauge_sd_rad])
         end = end + rng.standard_normal(3) * meas
     return msgspec.structs.replace(
         run,
         x_mm=float(end[0]),
         y_mm=float(end[1]),
-        theta_deg=math.degrees(float(K.wrap_angle(end[2] + run.nominal_end_heading_rad))),
+        theta_deg=math.degrees(float(kinematics.wrap_angle(end[2] + run.nominal_end_heading_rad))),
     )
 
 
@@ -231,7 +231,7 @@ def campaign(
     noise: NoiseModel | None = None,
     nominal: RobotParams | None = None,
     expected: bool = False,
-) -> Campaign:
+) -> RobotRuns:
     """A whole campaign of one robot: circuits (ccw then cw), linear runs, UMBmark runs."""
     design = design or CampaignDesign()
     noise = noise or NoiseModel()
@@ -268,4 +268,4 @@ def campaign(
         for d, n in (("cw", design.umbmark_cw), ("ccw", design.umbmark_ccw))
         for i in range(n)
     )
-    return Campaign(circuits=circuits, linears=linears, umbmarks=umbmarks)
+    return RobotRuns(circuits=circuits, linears=linears, umbmarks=umbmarks)

@@ -23,8 +23,8 @@ from typing import Protocol, TextIO
 
 import msgspec
 
-from odocal.coordinator.plan import RunSpec
-from odocal.coordinator.track_pool import TrackSlot
+from odocal.coordinator.campaign.plan import RunSpec
+from odocal.coordinator.campaign.track_pool import TrackSlot
 from odocal.schemas.bus import EndOffsetMM, HeadingDeg, RunId
 
 

@@ -5,19 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from odocal.coordinator import analysis as A
-from odocal.coordinator.runs import make_estimate
+from odocal.coordinator.estimation.estimate import with_scale_uncertainty
+from odocal.coordinator.estimation.inputs import measurement_to_track_frame
+from odocal.coordinator.estimation.records import make_estimate
 
 
 def test_measurement_frame_rotation():
-    assert A.measurement_to_track_frame("ccw", 3.0, -2.0) == (3.0, -2.0)
+    assert measurement_to_track_frame("ccw", 3.0, -2.0) == (3.0, -2.0)
     # CW starts heading +y: "along the start heading" is +y, "to its left" is -x
-    assert A.measurement_to_track_frame("cw", 3.0, -2.0) == (2.0, 3.0)
+    assert measurement_to_track_frame("cw", 3.0, -2.0) == (2.0, 3.0)
 
 
 def test_scale_uncertainty_is_a_rank_one_systematic_term():
     e = make_estimate("joint", (16.2, 16.3, 42.9), np.diag([1e-5, 1e-5, 4e-4]), 30)
-    s = A.with_scale_uncertainty(e, 0.001)
+    s = with_scale_uncertainty(e, 0.001)
     cov = np.asarray(s.cov)
     v = np.array(e.values)
     np.testing.assert_allclose(cov - np.asarray(e.cov), 1e-6 * np.outer(v, v))
@@ -25,4 +26,4 @@ def test_scale_uncertainty_is_a_rank_one_systematic_term():
     assert s.info["se_statistical_wheel_radius_left_mm"] == pytest.approx(e.se[0])
     lo, hi = s.ci95[2]
     assert hi - lo == pytest.approx(2 * 1.959964 * s.se[2], rel=1e-6)
-    assert A.with_scale_uncertainty(e, 0.0) is e
+    assert with_scale_uncertainty(e, 0.0) is e

@@ -1,6 +1,6 @@
 """Screenshot a campaign's ``.rrd`` in Rerun's web viewer with headless Chromium.
 
-``python -m odocal.coordinator.rerun_screenshot DIR/fleet.rrd --out shot.png --tab all``
+``python -m odocal.coordinator.recording.screenshot DIR/fleet.rrd --out shot.png --tab all``
 
 1. Writes a blueprint (``.rbl``) with the requested tab active (Floor, Signals, Results).
 2. Serves the recording with the ``rerun`` binary, **bound to 127.0.0.1**:
@@ -33,9 +33,9 @@ from urllib.parse import quote
 
 import rerun as rr
 
-from odocal.coordinator.rerun_blueprint import build_blueprint
-from odocal.coordinator.rerun_log import APPLICATION_ID
-from odocal.coordinator.rerun_sinks import (
+from odocal.coordinator.recording.blueprint import build_blueprint
+from odocal.coordinator.recording.recorder import APPLICATION_ID
+from odocal.coordinator.recording.sinks import (
     free_port,
     rerun_binary,
     start_viewer_server,

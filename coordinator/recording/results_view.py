@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from odocal.coordinator.rerun_blueprint import PHASES, Entities
+from odocal.coordinator.recording.blueprint import PHASES, Entities
 
 PARAMS = ("wheel_radius_left_mm", "wheel_radius_right_mm", "half_wheelbase_mm")
 SHORT = {"wheel_radius_left_mm": "R_l", "wheel_radius_right_mm": "R_r", "half_wheelbase_mm": "L"}

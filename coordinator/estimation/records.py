@@ -49,9 +49,9 @@ wheels' travels is used: the strip is driven with heading hold, so the wheel dif
 no information).
 
 A UMBmark run is driven by the firmware's nominal odometry (see
-:mod:`odocal.coordinator.umbmark`); its noise is wheel slip on every side and turn (variance per
-mm of wheel travel, ``slip_var_per_mm`` on sides and ``spot_turn_slip_var_per_mm`` on the spot),
-an extra heading error ``spot_turn_heading_sd_rad`` per on-the-spot turn (scrub), and the
+:mod:`odocal.coordinator.estimation.umbmark`); its noise is wheel slip on every side and turn
+(variance per mm of wheel travel, ``slip_var_per_mm`` on sides and ``spot_turn_slip_var_per_mm`` on
+the spot), an extra heading error ``spot_turn_heading_sd_rad`` per on-the-spot turn (scrub), and the
 measurement: ``ruler_sd_mm`` per axis and ``angle_gauge_sd_rad``.
 """
 
@@ -114,7 +114,7 @@ class CircuitRun(msgspec.Struct, **_FROZEN):
         Nominal turn angle α (magnitude), rad (π).
     arc_radius_mm
         Nominal centreline radius of the arc, mm (150); informational (the estimators do not use
-        the turn's path length, see :mod:`odocal.coordinator.joint_estimator`).
+        the turn's path length, see :mod:`odocal.coordinator.estimation.joint`).
     run_id
         The run's id, carried into provenance.
     """
@@ -256,8 +256,8 @@ class UmbmarkRun(msgspec.Struct, **_FROZEN):
         return (self.x_mm - ox, self.y_mm - oy, dth)
 
 
-class Campaign(msgspec.Struct, **_FROZEN):
-    """Everything one robot's calibration campaign collected."""
+class RobotRuns(msgspec.Struct, **_FROZEN):
+    """The runs one robot drove (circuits, linear tests, UMBmark runs): an estimator's input."""
 
     circuits: tuple[CircuitRun, ...] = ()
     linears: tuple[LinearRun, ...] = ()

@@ -13,7 +13,7 @@ Circuit run, three residuals (first straight 0 = T0→T1; span 13 = T1→T3, the
     r_{h,0} = \frac{(d_r - d_l)^{(0)}}{2L}, \quad
     r_{h,13} = \frac{(d_r - d_l)^{(13)}}{2L} \mp \alpha .
 
-Under the noise model (:mod:`odocal.coordinator.runs`) these are linear in the noise:
+Under the noise model (:mod:`odocal.coordinator.estimation.records`) these are linear in the noise:
 :math:`r_{s,0} = \tau_1 - \tau_0 + \ldots`, :math:`r_{h,0} = \psi_1 - \psi_0 + \ldots`,
 :math:`r_{h,13} = \psi_3 - \psi_1 + \ldots`; the shared tick T1 makes the two heading
 residuals correlated (cov :math:`-\sigma_\psi^2`, correlation ≈ −½), and quantisation (at
@@ -34,15 +34,15 @@ way back onto the second straight to the sub-millimetre, and any lateral line-tr
 shifts it: 1 mm of :math:`\rho_a` lengthens the ≈ 965 mm path by π mm, a 0.3 % mean-radius
 bias, ≈ 10× its standard error. With it free per direction the sums carry no information on
 p, so dropping them loses nothing under that (safer) model, and the Cramér–Rao bound
-(:mod:`odocal.coordinator.bounds`) is computed for the same model.
+(:mod:`odocal.coordinator.estimation.bounds`) is computed for the same model.
 
 Linear run, one residual: :math:`r = \tfrac12(d_l + d_r) - D_{strip}\kappa` (or
 :math:`\pi(R_l + R_r)N/C - D_{strip}\kappa` from the reported distance), variance
 :math:`2\sigma_\tau^2` + quantisation + slip.
 
 UMBmark run, three residuals: measured end-pose error minus the exact forward model
-(:func:`odocal.coordinator.umbmark.end_pose_error`, θ wrapped), with the propagated process
-noise plus measurement noise as covariance (:func:`~odocal.coordinator.umbmark.
+(:func:`odocal.coordinator.estimation.umbmark.end_pose_error`, θ wrapped), with the propagated
+process noise plus measurement noise as covariance (:func:`~odocal.coordinator.estimation.umbmark.
 end_pose_covariance`).
 
 Solution and uncertainty
@@ -70,17 +70,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, stats
 
-from odocal.coordinator import umbmark as U
-from odocal.coordinator.runs import (
-    Campaign,
+from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation.records import (
     DimensionEstimate,
     NoiseModel,
+    RobotRuns,
     default_nominal,
     direction_sign,
     make_estimate,
 )
-from odocal.coordinator.seed_estimator import seed_estimate
-from odocal.schemas import kinematics as K
+from odocal.coordinator.estimation.seed import seed_estimate
+from odocal.schemas import kinematics
 
 FloatArray = NDArray[np.float64]
 Scale = Literal["auto", "model", "chi2", "groups"]
@@ -94,7 +94,7 @@ class _Circuits:
 
     name = "circuit"
 
-    def __init__(self, campaign: Campaign, noise: NoiseModel):
+    def __init__(self, campaign: RobotRuns, noise: NoiseModel):
         runs = campaign.circuits
         self.n = len(runs)
         self.e = np.array(
@@ -165,7 +165,7 @@ class _Circuits:
 class _Linears:
     name = "linear"
 
-    def __init__(self, campaign: Campaign, noise: NoiseModel):
+    def __init__(self, campaign: RobotRuns, noise: NoiseModel):
         runs = campaign.linears
         self.n = len(runs)
         self.noise = noise
@@ -199,7 +199,7 @@ class _Umbmarks:
 
     name = "umbmark"
 
-    def __init__(self, campaign: Campaign, noise: NoiseModel):
+    def __init__(self, campaign: RobotRuns, noise: NoiseModel):
         runs = campaign.umbmarks
         self.n = len(runs)
         self.noise = noise
@@ -226,13 +226,13 @@ class _Umbmarks:
         self.designs = [runs[first[g]] for g in range(len(keys))]
 
     def residuals(self, p: FloatArray) -> FloatArray:
-        pred = np.stack([U.end_pose_error(p, r) for r in self.designs], axis=1)  # (m, g, 3)
+        pred = np.stack([umbmark.end_pose_error(p, r) for r in self.designs], axis=1)  # (m, g, 3)
         res = self.obs - pred[:, self.group]
-        res[..., 2] = K.wrap_angle(res[..., 2])
+        res[..., 2] = kinematics.wrap_angle(res[..., 2])
         return res
 
     def covariance(self, p: FloatArray) -> FloatArray:
-        cov = np.array([U.end_pose_covariance(p, r, self.noise) for r in self.designs])
+        cov = np.array([umbmark.end_pose_covariance(p, r, self.noise) for r in self.designs])
         return cov[self.group]
 
 
@@ -243,7 +243,7 @@ class JointProblem:
     stacked whitened residuals and ``jacobian(p)`` their central-difference Jacobian.
     """
 
-    def __init__(self, campaign: Campaign, noise: NoiseModel | None = None):
+    def __init__(self, campaign: RobotRuns, noise: NoiseModel | None = None):
         self.noise = noise or NoiseModel()
         self.blocks = [
             b
@@ -303,7 +303,7 @@ class JointProblem:
         return j.T @ j
 
 
-def _initial(campaign: Campaign, noise: NoiseModel) -> FloatArray:
+def _initial(campaign: RobotRuns, noise: NoiseModel) -> FloatArray:
     if campaign.circuits:
         return np.array(
             seed_estimate(campaign.circuits, path_factor=noise.path_factor).estimate.values
@@ -314,7 +314,7 @@ def _initial(campaign: Campaign, noise: NoiseModel) -> FloatArray:
 
 
 def joint_estimate(
-    campaign: Campaign,
+    campaign: RobotRuns,
     *,
     noise: NoiseModel | None = None,
     initial: ArrayLike | None = None,
@@ -329,7 +329,8 @@ def joint_estimate(
         The robot's circuit, linear and UMBmark runs (any subset; the mean radius needs
         circuits or linear runs: UMBmark alone sees only R_r/R_l and L/R̄).
     noise
-        The stated noise model (defaults: :class:`~odocal.coordinator.runs.NoiseModel`).
+        The stated noise model (defaults:
+        :class:`~odocal.coordinator.estimation.records.NoiseModel`).
     initial
         Starting point; default the seed's estimate (or the nominal parameters).
     scale

@@ -2,8 +2,8 @@ r"""The limit: Cramér–Rao bounds for (R_l, R_r, L), design predictions, Monte
 
 Fisher information
 ------------------
-Under the stated noise model (:mod:`odocal.coordinator.runs`) the residuals of the joint
-estimator (:mod:`odocal.coordinator.joint_estimator`) are, to first order, Gaussian with a
+Under the stated noise model (:mod:`odocal.coordinator.estimation.records`) the residuals of the
+joint estimator (:mod:`odocal.coordinator.estimation.joint`) are, to first order, Gaussian with a
 covariance that does not depend on the data, so the Fisher information of a campaign is
 
 .. math::
@@ -11,8 +11,8 @@ covariance that does not depend on the data, so the Fisher information of a camp
     \mathcal I(p) = \sum_{\text{runs}} J_r^T \Sigma_r^{-1} J_r = J_w^T J_w,
 
 :math:`J_r = \partial r / \partial p` at the truth evaluated on the *expected* (noise-free)
-records (:func:`odocal.coordinator.synthetic.campaign` with ``expected=True``), and the bound
-is :math:`\mathrm{Cov}(\hat p) \succeq \mathcal I^{-1}` for any unbiased estimator. The
+records (:func:`odocal.coordinator.estimation.synthetic.campaign` with ``expected=True``), and the
+bound is :math:`\mathrm{Cov}(\hat p) \succeq \mathcal I^{-1}` for any unbiased estimator. The
 information carried by the covariance's weak dependence on p (of relative order
 :math:`(\sigma/d)^2 \approx 10^{-5}`) is left out. Per circuit run the data are the first
 straight's two wheel travels and the heading change from T1 to T3 (the joint estimator's
@@ -37,17 +37,20 @@ import msgspec
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from odocal.coordinator import synthetic
-from odocal.coordinator.joint_estimator import JointProblem, joint_estimate
-from odocal.coordinator.runs import (
-    Campaign,
+from odocal.coordinator.estimation import synthetic
+from odocal.coordinator.estimation.joint import JointProblem, joint_estimate
+from odocal.coordinator.estimation.records import (
     CampaignDesign,
     DimensionEstimate,
     NoiseModel,
+    RobotRuns,
     default_nominal,
 )
-from odocal.coordinator.seed_estimator import seed_estimate
-from odocal.coordinator.umbmark import borenstein_correction, mean_radius_factor_from_linear
+from odocal.coordinator.estimation.seed import seed_estimate
+from odocal.coordinator.estimation.umbmark import (
+    borenstein_correction,
+    mean_radius_factor_from_linear,
+)
 from odocal.schemas.params import RobotParams
 
 FloatArray = NDArray[np.float64]
@@ -66,8 +69,8 @@ class Bound(msgspec.Struct, frozen=True, kw_only=True):
     constrained_mean_radius: bool = False
 
 
-def _select(camp: Campaign, parts: Sequence[str]) -> Campaign:
-    return Campaign(
+def _select(camp: RobotRuns, parts: Sequence[str]) -> RobotRuns:
+    return RobotRuns(
         circuits=camp.circuits if "circuit" in parts else (),
         linears=camp.linears if "linear" in parts else (),
         umbmarks=camp.umbmarks if "umbmark" in parts else (),
@@ -235,7 +238,7 @@ class MonteCarlo(msgspec.Struct, frozen=True, kw_only=True):
     estimators: dict[str, EstimatorStats]
 
 
-Estimator = Callable[[Campaign, NoiseModel], DimensionEstimate]
+Estimator = Callable[[RobotRuns, NoiseModel], DimensionEstimate]
 
 DEFAULT_ESTIMATORS: dict[str, tuple[Estimator, tuple[str, ...], bool]] = {
     "seed": (
@@ -248,7 +251,7 @@ DEFAULT_ESTIMATORS: dict[str, tuple[Estimator, tuple[str, ...], bool]] = {
 }
 
 
-def _umbmark_linear(c: Campaign, n: NoiseModel) -> DimensionEstimate:
+def _umbmark_linear(c: RobotRuns, n: NoiseModel) -> DimensionEstimate:
     m, se = mean_radius_factor_from_linear(c.linears, path_factor=n.path_factor)
     return borenstein_correction(
         c.umbmarks, mean_radius_factor=m, mean_radius_factor_se=se
@@ -260,12 +263,12 @@ TABLE_ESTIMATORS: dict[str, tuple[Estimator, tuple[str, ...], bool]] = {
     "seed": DEFAULT_ESTIMATORS["seed"],
     "umbmark+linear": (_umbmark_linear, ("umbmark", "linear"), False),
     "joint (circuit)": (
-        lambda c, n: joint_estimate(Campaign(circuits=c.circuits), noise=n),
+        lambda c, n: joint_estimate(RobotRuns(circuits=c.circuits), noise=n),
         ("circuit",),
         False,
     ),
     "joint (circuit+linear)": (
-        lambda c, n: joint_estimate(Campaign(circuits=c.circuits, linears=c.linears), noise=n),
+        lambda c, n: joint_estimate(RobotRuns(circuits=c.circuits, linears=c.linears), noise=n),
         ("circuit", "linear"),
         False,
     ),

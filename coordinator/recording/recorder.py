@@ -32,8 +32,8 @@ import numpy as np
 import rerun as rr
 from numpy.typing import ArrayLike
 
-from odocal.coordinator.rerun_blueprint import RUN_TIMELINE, TIMELINE, build_blueprint
-from odocal.coordinator.rerun_entities import (
+from odocal.coordinator.recording.blueprint import RUN_TIMELINE, TIMELINE, build_blueprint
+from odocal.coordinator.recording.entities import (
     RunSamples,
     annotation_context,
     layout_tracks,
@@ -43,8 +43,8 @@ from odocal.coordinator.rerun_entities import (
     series_columns,
     track_entities,
 )
-from odocal.coordinator.rerun_results import results_entities
-from odocal.coordinator.rerun_sinks import (  # noqa: F401 (re-exported for callers)
+from odocal.coordinator.recording.results_view import results_entities
+from odocal.coordinator.recording.sinks import (  # noqa: F401 (re-exported for callers)
     DEFAULT_URL,
     SINKS,
     RerunSinkError,
@@ -331,7 +331,8 @@ class FleetRecorder:
             each of ``edge_times``.
         wheel_speeds, counts
             (n, 2) left/right wheel speeds (mm/s) and cumulative encoder counts (all of
-            these from Telemetry rows: :func:`~odocal.coordinator.rerun_entities.from_telemetry`).
+            these from Telemetry rows:
+            :func:`~odocal.coordinator.recording.entities.from_telemetry`).
         world_from_track
             The track's floor placement ``(x, y, ψ)``; default: the placement of ``track``
             (default ``"<procedure>/0"``) from :meth:`log_tracks`, else the identity.

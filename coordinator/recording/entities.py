@@ -1,8 +1,8 @@
 """Floor and Signals content of a campaign's recording: robots, tracks, runs, time series.
 
 Pure functions from plain numpy arrays to ``(entity path, [archetypes])`` lists and
-``send_columns`` batches; :class:`~odocal.coordinator.rerun_log.FleetRecorder` sends them.
-Paths and timelines: :mod:`odocal.coordinator.rerun_blueprint`.
+``send_columns`` batches; :class:`~odocal.coordinator.recording.recorder.FleetRecorder` sends them.
+Paths and timelines: :mod:`odocal.coordinator.recording.blueprint`.
 
 Floor geometry: poses arrive in their track's frame; with the track's floor placement
 :math:`(x_0, y_0, \\psi)` they are drawn at :math:`p_w = t + R(\\psi)\\,p_t`, heading
@@ -21,7 +21,7 @@ import numpy as np
 import rerun as rr
 from numpy.typing import ArrayLike
 
-from odocal.coordinator.rerun_blueprint import (
+from odocal.coordinator.recording.blueprint import (
     RUN_TIMELINE,
     TIMELINE,
     Entities,

@@ -1,0 +1,245 @@
+"""``run-fleet``: open the bus, find the robots (or start a simulated fleet), run, write outputs.
+
+With ``--sim SCENARIO.toml`` (or ``--sim N``) the coordinator listens on a free loopback port,
+starts ``odocal-sim run`` as a child process connected to it (one real agent per simulated
+robot, behind the simulator's serial URL), and stops it at the end: one command on a fresh
+machine runs a whole campaign with no robot and no server to set up.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import signal
+import sys
+import tempfile
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+from odocal.agent import zsession
+from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
+from odocal.coordinator.campaign.plan import CampaignConfig
+from odocal.coordinator.campaign.runner import CampaignRunner, Progress
+from odocal.coordinator.fleet_bus import FleetBus
+from odocal.coordinator.recording.campaign_view import CampaignRerun
+from odocal.coordinator.recording.recorder import recorder_from_args
+from odocal.coordinator.results.document import write_results
+from odocal.coordinator.results.report import write_report
+from odocal.coordinator.sim_process import SimFleetProcess, scenario_truths, sim_scenario
+from odocal.coordinator.store import Store
+
+log = logging.getLogger(__name__)
+
+NO_ROBOTS_HELP = """\
+No robot joined fleet '{fleet}' within {timeout:.0f} s.
+Start an agent per robot, pointed at this coordinator, e.g.
+    odocal-agent --port /dev/ttyACM0 --fleet {fleet} --connect {endpoint}
+or try a simulated fleet:
+    odocal-coordinator run-fleet --sim 3
+"""
+
+
+def config_from_args(args) -> CampaignConfig:
+    from odocal.coordinator.campaign.plan import parse_tracks
+
+    return CampaignConfig(
+        linear_runs=args.linear_runs,
+        umbmark_runs_per_direction=args.umbmark_runs,
+        umbmark_laps=args.umbmark_laps,
+        circuit_runs_per_direction=args.circuit_runs,
+        speed_mm_s=args.speed,
+        telemetry_period_ms=args.telemetry_ms,
+        max_attempts=args.max_attempts,
+        run_timeout_s=args.run_timeout,
+        estimator=args.estimator,
+        tracks=parse_tracks(args.tracks or ""),
+        post_calibration=not args.no_post,
+        track_scale=args.track_scale,
+        track_scale_sd=args.track_scale_sd,
+    )
+
+
+def _progress_display(enabled: bool):
+    """A rich progress bar fed from the runner's counters (a no-op when disabled)."""
+    if not enabled:
+        return None, lambda _p: None
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+    from rich.progress import Progress as RP
+
+    rp = RP(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[phases]}"),
+    )
+    task = rp.add_task("runs", total=1, phases="")
+
+    def update(p: Progress) -> None:
+        with p.lock:
+            counts: dict[str, int] = {}
+            for ph in p.robots.values():
+                counts[ph] = counts.get(ph, 0) + 1
+            phases = " ".join(f"{k}:{v}" for k, v in sorted(counts.items()))
+            rp.update(task, total=max(1, p.runs_total), completed=p.runs_done, phases=phases)
+
+    return rp, update
+
+
+class CampaignSetupError(RuntimeError):
+    """``run-fleet`` cannot start: the message says why; ``code`` is the exit code."""
+
+    def __init__(self, message: str, code: int = 2) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _campaign(store: Store, args) -> tuple[str, str, CampaignConfig]:
+    """(campaign id, fleet, config): the resumed campaign's, or a new one from the options."""
+    if args.resume:
+        camp = store.campaign(args.resume)
+        if camp is None:
+            raise CampaignSetupError(f"run-fleet: no campaign {args.resume!r} in {store.path}")
+        return camp["id"], camp["fleet"], CampaignConfig(**camp["config"])
+    cid = store.next_campaign_id(dt.datetime.now().strftime("%Y%m%d"))
+    return cid, args.fleet, config_from_args(args)
+
+
+def _bus_config(args):
+    """The Zenoh configuration: the options', or a free loopback port for ``--sim``."""
+    if not args.sim:
+        return zsession.config_from_args(args)
+    return zsession.make_config(
+        mode=args.mode,
+        listen=args.listen or ["tcp/127.0.0.1:0"],
+        connect=args.connect or [],
+        config_file=args.config,
+        cfg=args.cfg,
+    )
+
+
+def _start_simulator(scenario: Path, fleet: str, endpoints: list[str], out_dir: Path):
+    """The simulated fleet's child process, connected to the coordinator's TCP endpoint."""
+    endpoint = next((e for e in endpoints if e.startswith("tcp/")), None)
+    if endpoint is None:
+        raise CampaignSetupError("run-fleet --sim: the coordinator listens on no TCP endpoint")
+    level = logging.getLevelName(logging.getLogger().getEffectiveLevel()).lower()
+    level = level if level in ("debug", "info", "warning", "error") else "warning"
+    return SimFleetProcess(scenario, fleet, endpoint, out_dir / "sim.log", level)
+
+
+def _discover(fb: FleetBus, args, wanted: list[str] | None, endpoints: list[str]) -> list[str]:
+    """The robots the campaign runs on: those wanted (or all) that joined in time."""
+    alive = fb.wait_for_robots(expect=args.expect, robots=wanted, timeout=args.discovery_timeout)
+    robots = sorted(alive & set(wanted)) if wanted else sorted(alive)
+    if not robots:
+        endpoint = (endpoints or ["tcp/HOST:7447"])[0]
+        raise CampaignSetupError(
+            NO_ROBOTS_HELP.format(
+                fleet=fb.fleet, timeout=args.discovery_timeout, endpoint=endpoint
+            ),
+            code=3,
+        )
+    missing = sorted(set(wanted or []) - set(robots))
+    if missing:
+        print(f"warning: not on the bus, left out: {', '.join(missing)}", file=sys.stderr)
+    if args.expect and len(robots) < args.expect:
+        print(f"warning: expected {args.expect} robots, found {len(robots)}", file=sys.stderr)
+    return robots
+
+
+def _write_outputs(results: dict, viz: CampaignRerun, out_dir: Path) -> Path:
+    """``results.json``, the recording's results view and the report; the report's path."""
+    t0 = time.perf_counter()
+    write_results(results, out_dir / "results.json")
+    t1 = time.perf_counter()
+    viz.finish(results)
+    t2 = time.perf_counter()
+    report = write_report(results, out_dir)
+    log.info(
+        "outputs: results.json %.1f s, recording %.1f s, report %.1f s",
+        t1 - t0, t2 - t1, time.perf_counter() - t2,
+    )  # fmt: skip
+    return report
+
+
+def run_fleet(args) -> int:
+    """The ``run-fleet`` command. Returns the process exit code."""
+    try:
+        return _run_fleet(args)
+    except CampaignSetupError as exc:
+        print(str(exc).rstrip("\n"), file=sys.stderr)
+        return exc.code
+
+
+def _run_fleet(args) -> int:
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    store_path = Path(args.store) if args.store else out_dir / "odocal.sqlite"
+    with ExitStack() as stack:
+        store = stack.enter_context(Store(store_path))
+        workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="odocal-")))
+        cid, fleet, config = _campaign(store, args)
+        scenario = sim_scenario(args.sim, workdir) if args.sim else None
+        session = zsession.open_session(_bus_config(args))
+        stack.callback(zsession.close_session, session)  # joins zenoh's callback threads
+        endpoints = zsession.listen_locators(session)
+        fb = FleetBus(session, fleet, params_source=lambda rid: store.latest_params(fleet, rid))
+        stack.callback(fb.close)
+
+        truths: dict[str, dict] = {}
+        sim: SimFleetProcess | None = None
+        wanted: list[str] | None = args.robots.split(",") if args.robots else None
+        if scenario is not None:
+            truths = scenario_truths(scenario)
+            wanted = wanted or sorted(truths)
+            sim = _start_simulator(scenario, fleet, endpoints, out_dir)
+            stack.callback(sim.stop)
+        if args.resume and not wanted:
+            wanted = [r["robot_id"] for r in store.robots(cid)]
+        print(
+            f"campaign {cid} (fleet {fleet}); store {store_path}; "
+            f"listening on {', '.join(endpoints) or '-'}"
+        )
+        robots = _discover(fb, args, wanted, endpoints)
+
+        unattended = scenario is not None or args.unattended
+        operator = AutoOperator() if unattended else TerminalOperator(button=not args.no_button)
+        rp, update = _progress_display(sys.stderr.isatty() and not args.quiet)
+        runner = CampaignRunner(
+            store, fb, cid, fleet, robots, config, operator=operator, truths=truths,
+            on_change=update,
+        )  # fmt: skip
+        viz = CampaignRerun(recorder_from_args(args, cid, out_dir, robots=robots))
+        viz.attach(fb)
+        stop_signal = threading.Event()
+
+        def on_signal(signum, _frame) -> None:
+            stop_signal.set()
+            runner.abort()
+
+        old = signal.signal(signal.SIGTERM, on_signal)
+        stack.callback(signal.signal, signal.SIGTERM, old)
+        if rp is not None:
+            stack.enter_context(rp)
+        if sim is not None:
+            # once every run is done and stored the simulated fleet is not needed for the
+            # outputs (its idle clock would only compete with them for the CPU)
+            runner.on_runs_done = sim.terminate
+        results = runner.run()
+        report = _write_outputs(results, viz, out_dir)
+        n_ok = sum(r["status"] == "calibrated" for r in results["robots"].values())
+        print(
+            f"campaign {cid}: {n_ok}/{len(robots)} robots calibrated; "
+            f"results in {out_dir / 'results.json'}; report {report}"
+        )
+        return 0 if n_ok == len(robots) and not stop_signal.is_set() else 1

@@ -1,0 +1,96 @@
+"""A simulated fleet for ``run-fleet --sim``: ``odocal-sim run`` as a child process.
+
+With ``--sim SCENARIO.toml`` (or ``--sim N``) the coordinator listens on a free loopback port,
+starts ``odocal-sim run`` connected to it (one real agent per simulated robot, behind the
+simulator's serial URL), and stops it at the end: one command on a fresh machine runs a whole
+campaign with no robot and no server to set up. The child is tied to the coordinator's life
+(``PR_SET_PDEATHSIG``), so a killed coordinator leaves no simulator running.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from odocal.schemas import scenario as S
+
+
+def sim_scenario(spec: str, workdir: Path) -> Path:
+    """``--sim`` value → a scenario file: a path as given, or N robots from the defaults."""
+    if spec.isdigit():
+        n = int(spec)
+        if n < 1:
+            raise ValueError("--sim N needs N >= 1")
+        path = workdir / f"sim-{n}.toml"
+        path.write_text(f'seed = 7\nfleet = "default"\ngenerate = {n}\n')
+        return path
+    path = Path(spec)
+    S.load_scenario(path)  # fail early, with the field named
+    return path
+
+
+def scenario_truths(scenario_path: Path) -> dict[str, dict]:
+    """Robot id → true dimensions, for ``results.json`` (simulation only)."""
+    sc = S.load_scenario(scenario_path)
+    return {
+        t.id: {
+            "wheel_radius_left_mm": t.wheel_radius_left_mm,
+            "wheel_radius_right_mm": t.wheel_radius_right_mm,
+            "half_wheelbase_mm": t.half_wheelbase_mm,
+        }
+        for t in S.robot_truths(sc)
+    }
+
+
+def _die_with_parent() -> None:
+    """In the child: ask Linux to SIGTERM it when the coordinator dies (even by SIGKILL), so a
+    killed coordinator leaves no orphaned fleet behind. A no-op where prctl is unavailable."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+class SimFleetProcess:
+    """``odocal-sim run SCENARIO`` as a child process, connected to the coordinator."""
+
+    def __init__(
+        self, scenario: Path, fleet: str, endpoint: str, log_path: Path, log_level: str = "warning"
+    ) -> None:
+        self.log_file = open(log_path, "w")  # noqa: SIM115 - closed in stop()
+        cmd = [
+            sys.executable,
+            "-m",
+            "odocal.simswarm.cli",
+            "run",
+            str(scenario),
+            "--fleet",
+            fleet,
+            "--connect",
+            endpoint,
+            "--log-level",
+            log_level,
+        ]
+        self.proc = subprocess.Popen(
+            cmd, stdout=self.log_file, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
+        )
+
+    def terminate(self) -> None:
+        """Ask the simulator to exit (SIGTERM) without waiting; :meth:`stop` waits."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+
+    def stop(self, timeout: float = 20.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log_file.close()
