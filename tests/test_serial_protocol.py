@@ -22,6 +22,12 @@ def test_vectors_file_is_current():
     assert sv.build_vectors() == VECTORS, "run python -m odocal.schemas.serial_vectors --write"
 
 
+def test_golden_messages_are_the_valid_vectors():
+    pairs = sv.golden_messages()
+    assert [n for n, _ in pairs] == [v["name"] for v in VECTORS["valid"]]
+    assert [sp.encode(m).hex() for _, m in pairs] == [v["frame"] for v in VECTORS["valid"]]
+
+
 def test_vectors_cover_every_message_type():
     assert {v["type"] for v in VECTORS["valid"]} == {t.__name__ for t in sp.MESSAGE_TYPES}
 
