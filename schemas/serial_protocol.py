@@ -21,57 +21,8 @@ Every message is one frame::
 * ``seq`` is a per-sender uint16 counter (wrapping); replies name the request's ``seq`` in
   ``ref_seq``.
 
-Fixed-point units on the wire: lengths in micrometres (µm), angles in microradians (µrad,
-counter-clockwise positive, unwrapped: a robot that turned two laps CCW reports ≈ 4π·10⁶),
-times in milliseconds since the robot booted, counts per revolution in thousandths of a count
-(358.331 → 358331), speeds in mm/s, encoder counts as int32 cumulative since power-up.
-
-Messages (``type`` code, then the fields after ``seq``)
--------------------------------------------------------
-Host → robot:
-
-==  ==========  ======================================================================
-1   HelloReq    protocol_version
-2   ParamsGet   —
-3   ParamsSet   version, wheel_radius_left_um, wheel_radius_right_um, half_wheelbase_um,
-                counts_per_rev_milli (validated by the robot before storing)
-4   Run         run_id (uint32), procedure (:class:`Procedure`), direction (:class:`Direction`),
-                laps, speed_mm_s, size_mm (square side, strip or circuit straight length),
-                telemetry_period_ms (0 = no telemetry), start_on_button (0 now, 1 wait for
-                button A)
-5   Stop        —
-6   SetId       robot_id (≤ 8 chars of ``[A-Za-z0-9_-]``)
-==  ==========  ======================================================================
-
-Robot → host:
-
-==  ==========  ======================================================================
-16  Hello       protocol_version, firmware_version, robot_id, edition (:class:`Edition`),
-                state (:class:`RobotState`), params_version, wheel_radius_left_um,
-                wheel_radius_right_um, half_wheelbase_um, counts_per_rev_milli
-17  Params      ref_seq, version, wheel_radius_left_um, wheel_radius_right_um,
-                half_wheelbase_um, counts_per_rev_milli — what is **stored now** (the answer
-                to ParamsGet and to ParamsSet: the host compares it with what it sent)
-18  Accept      ref_seq, run_id
-19  Reject      ref_seq, reason (:class:`RejectReason`)
-20  Telemetry   t_ms, counts_left, counts_right, x_um, y_um, theta_urad (odometry with the
-                parameters in force), sensors (5 calibrated readings 0–1000, DN1..DN5)
-21  Event       run_id, kind (:class:`EventKind`), t_ms, counts_left, counts_right, arg
-                (tick: bitmask of the outer sensors whose reading rose, 1 = DN1, 2 = DN5;
-                segment_end: segment index; run_abort: :class:`AbortReason`; else 0)
-22  Segment     run_id, index, kind (:class:`SegmentKind`), delta_left, delta_right (encoder
-                counts between the two tick rising edges that bound the section),
-                duration_ms
-23  Result      run_id, procedure, status (:class:`RunStatus`), n_segments, x_um, y_um,
-                theta_urad (final odometry pose, relative to the run's start pose),
-                distance_um (linear test: the odometric forward distance between the two
-                tick rising edges, D = π(R_l Δe_l + R_r Δe_r)/C with the radii in force —
-                the seed's D = 2πRN/C for equal radii; else 0)
-24  Error       ref_seq, code (:class:`ErrorCode`); for ``bad_frame``/``unknown_type`` the
-                request could not be trusted, so ``ref_seq`` is 0 (hosts must not match
-                frame errors to requests; they time out and retry)
-25  Ack         ref_seq (for Stop and SetId)
-==  ==========  ======================================================================
+The messages, their fields and their fixed-point units are in
+:mod:`odocal.schemas.serial_messages`; import them from here.
 
 Retransmission: a host that missed the ``Accept`` sends the same ``Run`` again (new ``seq``,
 same ``run_id``); a robot already running that ``run_id`` answers ``Accept`` again (it does not
@@ -93,246 +44,98 @@ from __future__ import annotations
 import binascii
 import logging
 from dataclasses import dataclass, fields
-from enum import IntEnum
-from typing import Annotated
 
 import msgspec
 from cobs import cobs
 
 from odocal.schemas import params as P
+from odocal.schemas.serial_messages import (
+    MESSAGE_TYPES,
+    PROTOCOL_VERSION,
+    AbortReason,
+    Accept,
+    Ack,
+    Direction,
+    Edition,
+    Error,
+    ErrorCode,
+    Event,
+    EventKind,
+    Hello,
+    HelloReq,
+    HostMessage,
+    Message,
+    Params,
+    ParamsGet,
+    ParamsSet,
+    Procedure,
+    Reject,
+    RejectReason,
+    Result,
+    RobotMessage,
+    RobotState,
+    Run,
+    RunStatus,
+    Segment,
+    SegmentKind,
+    SerialMessage,
+    SetId,
+    Stop,
+    Telemetry,
+)
+
+__all__ = [
+    "AbortReason",
+    "Accept",
+    "Ack",
+    "DELIMITER",
+    "DecoderStats",
+    "Direction",
+    "Edition",
+    "Error",
+    "ErrorCode",
+    "Event",
+    "EventKind",
+    "FrameDecoder",
+    "FrameError",
+    "Hello",
+    "HelloReq",
+    "HostMessage",
+    "MAX_FRAME_BYTES",
+    "MESSAGE_TYPES",
+    "Message",
+    "PROTOCOL_VERSION",
+    "Params",
+    "ParamsGet",
+    "ParamsSet",
+    "Procedure",
+    "Reject",
+    "RejectReason",
+    "Result",
+    "RobotMessage",
+    "RobotState",
+    "Run",
+    "RunStatus",
+    "Segment",
+    "SegmentKind",
+    "SeqCounter",
+    "SerialMessage",
+    "SetId",
+    "Stop",
+    "Telemetry",
+    "crc16",
+    "decode_frame",
+    "encode",
+    "encode_payload",
+    "params_from_wire",
+    "params_to_wire",
+    "quantize_params",
+]
 
 log = logging.getLogger(__name__)
 
-PROTOCOL_VERSION = 1
 MAX_FRAME_BYTES = 64
 DELIMITER = b"\x00"
-
-U8 = Annotated[int, msgspec.Meta(ge=0, le=0xFF)]
-U16 = Annotated[int, msgspec.Meta(ge=0, le=0xFFFF)]
-U32 = Annotated[int, msgspec.Meta(ge=0, le=0xFFFFFFFF)]
-I32 = Annotated[int, msgspec.Meta(ge=-(2**31), le=2**31 - 1)]
-Flag = Annotated[int, msgspec.Meta(ge=0, le=1)]
-Reading = Annotated[int, msgspec.Meta(ge=0, le=1000)]
-RobotId = Annotated[str, msgspec.Meta(min_length=1, max_length=8, pattern=r"^[A-Za-z0-9_-]+\Z")]
-VersionText = Annotated[str, msgspec.Meta(max_length=12)]
-Sensors = Annotated[list[Reading], msgspec.Meta(min_length=5, max_length=5)]
-# Parameter fields are plain integers on the wire: the bounds are checked by the receiver
-# (``params_from_wire``) so a robot answers an out-of-bounds ``ParamsSet`` with
-# ``Error(params_out_of_bounds)`` and a host can still read a ``Hello`` with a corrupt EEPROM.
-RadiusUm = I32
-HalfWheelbaseUm = I32
-CountsMilli = I32
-ParamsVersion = Annotated[int, msgspec.Meta(ge=0, le=P.VERSION_MAX)]
-
-
-class Procedure(IntEnum):
-    CIRCUIT = 0
-    LINEAR = 1
-    UMBMARK = 2
-
-
-class Direction(IntEnum):
-    CCW = 0
-    CW = 1
-
-
-class Edition(IntEnum):
-    STANDARD = 0
-    TURTLE = 1
-    HYPER = 2
-
-
-class RobotState(IntEnum):
-    IDLE = 0
-    RUNNING = 1
-    WAITING_BUTTON = 2
-
-
-class RejectReason(IntEnum):
-    BUSY = 1
-    BAD_ARGUMENT = 2
-    UNSUPPORTED = 3
-    PROTOCOL_VERSION = 4
-
-
-class EventKind(IntEnum):
-    RUN_START = 0
-    TICK = 1
-    SEGMENT_END = 2
-    RUN_END = 3
-    RUN_ABORT = 4
-    WAITING_BUTTON = 5
-
-
-class AbortReason(IntEnum):
-    STOP = 1
-    LINE_LOST = 2
-    TIMEOUT = 3
-    POWER = 4
-
-
-class SegmentKind(IntEnum):
-    STRAIGHT = 0
-    TURN = 1
-
-
-class RunStatus(IntEnum):
-    OK = 0
-    ABORTED = 1
-
-
-class ErrorCode(IntEnum):
-    BAD_FRAME = 1
-    UNKNOWN_TYPE = 2
-    PARAMS_OUT_OF_BOUNDS = 3
-    EEPROM = 4
-    BAD_STATE = 5
-
-
-class _Msg(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
-    """Base of every serial message: encoded as ``[type, seq, ...fields]``."""
-
-    seq: U16
-
-
-# --- host -> robot ---------------------------------------------------------------------------
-class HelloReq(_Msg, tag=1):
-    protocol_version: U8 = PROTOCOL_VERSION
-
-
-class ParamsGet(_Msg, tag=2):
-    pass
-
-
-class ParamsSet(_Msg, tag=3):
-    version: ParamsVersion
-    wheel_radius_left_um: RadiusUm
-    wheel_radius_right_um: RadiusUm
-    half_wheelbase_um: HalfWheelbaseUm
-    counts_per_rev_milli: CountsMilli
-
-
-class Run(_Msg, tag=4):
-    run_id: U32
-    procedure: Annotated[int, msgspec.Meta(ge=0, le=2)]
-    direction: Annotated[int, msgspec.Meta(ge=0, le=1)]
-    laps: Annotated[int, msgspec.Meta(ge=1, le=10)] = 1
-    speed_mm_s: Annotated[int, msgspec.Meta(ge=10, le=1000)] = 70
-    size_mm: Annotated[int, msgspec.Meta(ge=100, le=5000)] = 500
-    telemetry_period_ms: Annotated[int, msgspec.Meta(ge=0, le=60000)] = 100
-    start_on_button: Flag = 0
-
-
-class Stop(_Msg, tag=5):
-    pass
-
-
-class SetId(_Msg, tag=6):
-    robot_id: RobotId
-
-
-# --- robot -> host ---------------------------------------------------------------------------
-class Hello(_Msg, tag=16):
-    protocol_version: U8
-    firmware_version: VersionText
-    robot_id: RobotId
-    edition: Annotated[int, msgspec.Meta(ge=0, le=2)]
-    state: Annotated[int, msgspec.Meta(ge=0, le=2)]
-    params_version: ParamsVersion
-    wheel_radius_left_um: RadiusUm
-    wheel_radius_right_um: RadiusUm
-    half_wheelbase_um: HalfWheelbaseUm
-    counts_per_rev_milli: CountsMilli
-
-
-class Params(_Msg, tag=17):
-    ref_seq: U16
-    version: ParamsVersion
-    wheel_radius_left_um: RadiusUm
-    wheel_radius_right_um: RadiusUm
-    half_wheelbase_um: HalfWheelbaseUm
-    counts_per_rev_milli: CountsMilli
-
-
-class Accept(_Msg, tag=18):
-    ref_seq: U16
-    run_id: U32
-
-
-class Reject(_Msg, tag=19):
-    ref_seq: U16
-    reason: U8
-
-
-class Telemetry(_Msg, tag=20):
-    t_ms: U32
-    counts_left: I32
-    counts_right: I32
-    x_um: I32
-    y_um: I32
-    theta_urad: I32
-    sensors: Sensors
-
-
-class Event(_Msg, tag=21):
-    run_id: U32
-    kind: Annotated[int, msgspec.Meta(ge=0, le=5)]
-    t_ms: U32
-    counts_left: I32
-    counts_right: I32
-    arg: I32 = 0
-
-
-class Segment(_Msg, tag=22):
-    run_id: U32
-    index: U8
-    kind: Annotated[int, msgspec.Meta(ge=0, le=1)]
-    delta_left: I32
-    delta_right: I32
-    duration_ms: U32
-
-
-class Result(_Msg, tag=23):
-    run_id: U32
-    procedure: Annotated[int, msgspec.Meta(ge=0, le=2)]
-    status: Annotated[int, msgspec.Meta(ge=0, le=1)]
-    n_segments: U8
-    x_um: I32
-    y_um: I32
-    theta_urad: I32
-    distance_um: I32 = 0
-
-
-class Error(_Msg, tag=24):
-    ref_seq: U16
-    code: U8
-
-
-class Ack(_Msg, tag=25):
-    ref_seq: U16
-
-
-HostMessage = HelloReq | ParamsGet | ParamsSet | Run | Stop | SetId
-RobotMessage = Hello | Params | Accept | Reject | Telemetry | Event | Segment | Result | Error | Ack
-Message = HostMessage | RobotMessage
-MESSAGE_TYPES: tuple[type[_Msg], ...] = (
-    HelloReq,
-    ParamsGet,
-    ParamsSet,
-    Run,
-    Stop,
-    SetId,
-    Hello,
-    Params,
-    Accept,
-    Reject,
-    Telemetry,
-    Event,
-    Segment,
-    Result,
-    Error,
-    Ack,
-)
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)
@@ -351,12 +154,12 @@ def crc16(data: bytes) -> int:
     return binascii.crc_hqx(data, 0xFFFF)
 
 
-def encode_payload(msg: _Msg) -> bytes:
+def encode_payload(msg: SerialMessage) -> bytes:
     """The MessagePack array ``[type, seq, ...]`` of ``msg`` (no CRC, no framing)."""
     return _encoder.encode(msg)
 
 
-def encode(msg: _Msg) -> bytes:
+def encode(msg: SerialMessage) -> bytes:
     """One complete frame for ``msg``, delimiter included.
 
     Raises

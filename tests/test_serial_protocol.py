@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import msgspec
 import pytest
+from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -193,7 +194,7 @@ def test_single_bit_flip_is_detected(msg, pos, bit):
 
 
 def test_oversize_message_is_refused_by_the_encoder():
-    class Huge(sp._Msg, tag=99):
+    class Huge(sp.SerialMessage, tag=99):
         text: str
 
     with pytest.raises(ValueError, match="> 64"):
@@ -203,7 +204,7 @@ def test_oversize_message_is_refused_by_the_encoder():
 @pytest.mark.parametrize("bad", ["no spaces", "ab\n", "", "123456789"])
 def test_robot_id_rules_enforced_on_decode(bad):
     payload = msgspec.msgpack.encode([6, 1, bad])
-    frame = sp.cobs.encode(payload + sp.crc16(payload).to_bytes(2, "big")) + b"\x00"
+    frame = cobs.encode(payload + sp.crc16(payload).to_bytes(2, "big")) + b"\x00"
     dec = sp.FrameDecoder()
     assert dec.feed(frame) == []
     assert dec.stats.bad_payload == 1
