@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import sys
 
 import msgspec
 import numpy as np
@@ -283,7 +284,7 @@ def test_structs_round_trip() -> None:
 
 
 def test_every_field_documented() -> None:
-    doc = S.__doc__ or ""
+    """Every key is documented in the docstring of the module that defines its table."""
     for struct in (
         S.Scenario,
         S.Nominal,
@@ -294,6 +295,7 @@ def test_every_field_documented() -> None:
         S.Motion,
         S.Sensors,
     ):
+        doc = sys.modules[struct.__module__].__doc__ or ""
         for field in msgspec.structs.fields(struct):
             name = field.encode_name
             assert f"``{name}``" in doc or f"``[{name}]``" in doc or f"``[[{name}]]``" in doc, name
