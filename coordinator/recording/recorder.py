@@ -126,8 +126,11 @@ class FleetRecorder:
         self._prev_sigterm: Any = None
         self._prev_strict: bool | None = None
         self._rec: rr.RecordingStream | None = None
-        if sink.kind == "off":
-            return
+        if sink.kind != "off":
+            self._open(sink, handle_sigterm)
+
+    def _open(self, sink: SinkSpec, handle_sigterm: bool) -> None:
+        """Start the recording stream and its sinks; log the static context."""
         if self._strict:
             self._prev_strict = rr.strict_mode()
             rr.set_strict_mode(True)
@@ -340,13 +343,7 @@ class FleetRecorder:
         if self._rec is None:
             return
         idx = self._robot(robot)
-        with self._lock:
-            try:
-                run_seq = int(run_id)
-            except (TypeError, ValueError):
-                run_seq = self._run_counter
-            self._run_counter = max(self._run_counter, run_seq) + 1
-            place = self._placements.get(track or f"{procedure}/0")
+        run_seq, place = self._next_run(run_id, track or f"{procedure}/0")
         if world_from_track is not None:
             place = np.asarray(world_from_track, float)
         payload = run_entities(
@@ -378,10 +375,24 @@ class FleetRecorder:
         rec.set_time(RUN_TIMELINE, sequence=run_seq)
         for path, archetypes in payload.at_end:
             rec.log(path, *archetypes, strict=strict)
+        self._buffer_series(robot, payload.samples)
+
+    def _next_run(self, run_id: int | str, track: str) -> tuple[int, np.ndarray | None]:
+        """The run's sequence number on the ``run`` timeline and its track's placement."""
+        with self._lock:
+            try:
+                run_seq = int(run_id)
+            except (TypeError, ValueError):
+                run_seq = self._run_counter
+            self._run_counter = max(self._run_counter, run_seq) + 1
+            return run_seq, self._placements.get(track)
+
+    def _buffer_series(self, robot: str, samples: RunSamples) -> None:
+        """Queue a run's time series; send the robot's queue once it holds enough samples."""
         with self._lock:
             pending = self._pending.setdefault(robot, [])
-            pending.append(payload.samples)
-            count = self._pending_n[robot] = self._pending_n.get(robot, 0) + len(payload.samples.t)
+            pending.append(samples)
+            count = self._pending_n[robot] = self._pending_n.get(robot, 0) + len(samples.t)
             if count < self._batch_samples:
                 return
             self._pending[robot], self._pending_n[robot] = [], 0
