@@ -27,6 +27,7 @@ import msgspec
 from odocal.coordinator.campaign.apply import ApplyError, ParamsApplier
 from odocal.coordinator.campaign.operator import AutoOperator, Operator
 from odocal.coordinator.campaign.plan import PHASES, CampaignConfig, RunSpec, phase_runs
+from odocal.coordinator.campaign.result_check import result_problem
 from odocal.coordinator.campaign.retry import COMPLETED, Outcome, RetryBudget, failed, refused
 from odocal.coordinator.campaign.track_pool import TrackPool, TrackSlot
 from odocal.coordinator.estimation.estimate import estimate_all
@@ -281,6 +282,7 @@ class CampaignRunner:
             if outcome.kind == "refused":
                 self._after_refusal(spec, outcome, costly)
         last = budget.last.reason if budget.last else ""
+        self.store.abort_run(spec.run_id, last, final=True)
         raise RobotFailed(f"{spec.run_id}: {self.cfg.max_attempts} attempts failed, last: {last}")
 
     def _attempt(self, spec: RunSpec, slot: TrackSlot) -> Outcome:
@@ -306,6 +308,9 @@ class CampaignRunner:
             return failed(f"no result within {self.cfg.run_timeout_s:.0f} s")
         if result.status != "completed":
             return failed(f"aborted: {result.abort_reason or 'unknown'}")
+        problem = result_problem(result)
+        if problem:
+            return failed(f"unusable result: {problem}")
         if spec.procedure == "umbmark" and not self._measured(spec):
             return failed("no end-pose measurement")
         if self.store.complete_run(run_id, self.bus_raw(result)):
