@@ -1,0 +1,115 @@
+"""The fleet outlier rule, defaults and spread (coordinator/estimation/fleet.py).
+
+Known fleets in, known verdicts out: the seed's Table I robots among normal ones, a fleet too
+small to judge, a spread wider than the prior measured from the data, and the false-flag rate
+of normal fleets against its nominal 5 %.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from odocal.coordinator.estimation.fleet import (
+    DATA_SPREAD_FROM,
+    FleetPrior,
+    RobotDimensions,
+    assess_fleet,
+    bonferroni_z,
+    calibrated_z,
+    spread_used,
+)
+
+SE = (0.004, 0.004, 0.025)
+SEED_FLEET = {  # simswarm/scenarios/seed-fleet.toml's true dimensions
+    "A": (16.21, 16.27, 42.95),
+    "B": (16.28, 16.22, 42.80),
+    "C": (16.24, 16.30, 42.87),
+    "notyre": (14.03, 16.23, 42.39),
+    "wide": (16.17, 16.20, 43.56),
+}
+
+
+def _fleet(values: dict, se=SE) -> dict[str, RobotDimensions]:
+    return {r: RobotDimensions(values=v, se=se) for r, v in values.items()}
+
+
+def test_the_seed_fleet_flags_the_missing_tyre_and_the_levered_wheels_and_nobody_else() -> None:
+    a = assess_fleet(_fleet(SEED_FLEET))
+    assert a.judged
+    flagged = {(v.robot, v.label) for v in a.outliers}
+    assert {("notyre", "R_l"), ("wide", "L")} <= flagged
+    # Table I's tyreless robot also sits 0.48 mm (3.2 sd of the spread) low on L: a real
+    # difference (the bare rim moves the contact point), flagged at the edge of z*
+    assert flagged <= {("notyre", "R_l"), ("wide", "L"), ("notyre", "L")}
+    defaults = {d.label: d for d in a.defaults}
+    assert [d.label for d in a.defaults] == ["R_l", "R_r", "L", "R (mean of both wheels)"]
+    assert defaults["R_l"].excluded == ("notyre",) and defaults["R_l"].n_robots == 4
+    assert defaults["R_r"].excluded == ()  # excluded per parameter, not per robot
+    assert "wide" in defaults["L"].excluded
+    assert defaults["R (mean of both wheels)"].excluded == ("notyre",)
+    assert defaults["R_l"].value == pytest.approx(np.mean([16.21, 16.28, 16.24, 16.17]))
+    lo, hi = defaults["R_l"].ci95
+    assert lo < defaults["R_l"].value < hi and hi - lo < 0.2
+
+
+def test_three_normal_robots_flag_nobody_and_two_are_not_judged() -> None:
+    three = {"r00": (16.23, 16.26, 42.80), "r01": (16.26, 16.23, 42.95), "r02": (16.29, 16.2, 42.9)}
+    assert assess_fleet(_fleet(three)).outliers == ()
+    two = assess_fleet(_fleet({"a": (16.2, 16.2, 42.8), "b": (14.0, 16.2, 42.8)}))
+    assert not two.judged and two.outliers == () and "too few" in two.note
+    assert two.z_critical is None and two.defaults[0].n_robots == 2
+
+
+def test_a_missing_tyre_among_three_flags_only_that_wheel() -> None:
+    values = {"a": (16.22, 16.25, 42.85), "b": (16.27, 16.24, 42.90), "c": (14.03, 16.23, 42.88)}
+    a = assess_fleet(_fleet(values))
+    assert {(v.robot, v.label) for v in a.outliers} == {("c", "R_l")}
+
+
+def test_the_critical_value_is_bonferroni_for_large_fleets_and_calibrated_for_small() -> None:
+    assert bonferroni_z(1000) == pytest.approx(4.3, abs=0.05)
+    se = np.tile(SE, (5, 1))
+    z5 = calibrated_z(se, [0.06, 0.06, 0.15], rng=np.random.default_rng(1))
+    assert 2.5 < z5 < 4.0
+    assert z5 == calibrated_z(se, [0.06, 0.06, 0.15], rng=np.random.default_rng(1))  # seeded
+    big = assess_fleet(_fleet({f"r{i}": (16.25, 16.25, 42.87) for i in range(20)}))
+    assert big.z_critical == pytest.approx(bonferroni_z(20))
+
+
+def test_a_wider_spread_than_the_prior_is_measured_from_fifteen_robots() -> None:
+    rng = np.random.default_rng(3)
+    x = 42.87 + 0.40 * rng.standard_normal(40)
+    tau, source = spread_used(x, np.full(40, 0.025), prior_tau=0.15)
+    assert source == "data" and tau == pytest.approx(0.40, rel=0.3)
+    assert spread_used(x[: DATA_SPREAD_FROM - 1], np.full(14, 0.025), 0.15) == (0.15, "prior")
+    spread = {s.label: s for s in assess_fleet(_fleet({f"r{i}": (16.25, 16.25, v) for i, v in
+                                                        enumerate(x)})).spread}  # fmt: skip
+    assert spread["L"].source == "data"
+    lo, hi = spread["L"].ci95
+    assert lo < spread["L"].tau_measured_mm < hi
+
+
+def test_the_prior_is_an_option() -> None:
+    values = {"a": (16.25, 16.25, 42.6), "b": (16.25, 16.25, 42.87), "c": (16.25, 16.25, 42.88),
+              "d": (16.25, 16.25, 42.86), "e": (16.25, 16.25, 43.14)}  # fmt: skip
+    assert assess_fleet(_fleet(values)).outliers == ()
+    tight = assess_fleet(_fleet(values), FleetPrior(tau_half_wheelbase_mm=0.05))
+    assert {v.robot for v in tight.outliers} == {"a", "e"}
+
+
+@pytest.mark.parametrize("n", [3, 6])
+def test_normal_fleets_are_flagged_at_about_the_nominal_family_rate(n: int) -> None:
+    rng = np.random.default_rng([7, n])
+    reps, flagged = 600, 0
+    for _ in range(reps):
+        truth = np.array([16.25, 16.25, 42.87]) + [0.06, 0.06, 0.15] * rng.standard_normal((n, 3))
+        est = truth + np.array(SE) * rng.standard_normal((n, 3))
+        flagged += bool(
+            assess_fleet(_fleet({f"r{i}": tuple(v) for i, v in enumerate(est)})).outliers
+        )
+    rate = flagged / reps
+    assert rate < 0.05 + 3 * math.sqrt(0.05 * 0.95 / reps)  # 3 sd above the nominal 5 %
+    assert rate > 0.005  # not a rule that never flags anything
