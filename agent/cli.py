@@ -128,16 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         if agent is not None:
             agent.close()
         Z.close_session(session)
-        _stop_simulators()
         log.info("session closed")
-
-
-def _stop_simulators() -> None:
-    """Stop in-process simulated fleets (``sim://`` ports): their clock threads must not be
-    running while the interpreter finalises."""
-    transport = sys.modules.get("odocal.simswarm.transport")
-    if transport is not None:
-        transport.forget_hosts()
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 :class:`SerialLink` owns one background thread that
 
 1. opens the port with :func:`serial.serial_for_url` (so ``/dev/ttyACM0``, ``/dev/pts/N``,
-   ``socket://``, ``loop://`` and the simulator's ``sim://`` URL all work) at
+   ``socket://``, ``loop://`` and the simulator's ``sim://`` URL, whose handler package is in
+   :data:`URL_HANDLER_PACKAGES`, all work) at
    :data:`DEFAULT_BAUD`; **1200 baud is refused**: opening a 3pi+ (ATmega32U4, Caterina
    bootloader) at 1200 baud resets it into the bootloader;
 2. handshakes: sends ``HelloReq`` and waits for ``Hello`` (re-sent a few times); a robot that
@@ -39,6 +40,10 @@ DEFAULT_BAUD = 115200
 FORBIDDEN_BAUD = 1200
 _REPLY_TYPES = (sp.Params, sp.Accept, sp.Reject, sp.Error, sp.Ack)
 
+#: Packages holding pyserial URL handlers beyond pyserial's own: ``odocal.simswarm`` serves
+#: ``sim://`` (its ``protocol_sim`` module, imported by pyserial when such a URL is opened).
+URL_HANDLER_PACKAGES = ("odocal.simswarm",)
+
 
 class LinkError(RuntimeError):
     """Base of the link's errors."""
@@ -56,18 +61,15 @@ class IncompatibleRobot(LinkError):
     """The robot speaks another serial protocol version."""
 
 
-def register_sim_urls() -> bool:
-    """Make pyserial know the simulator's ``sim://`` URLs (if the simulator is installed)."""
-    try:
-        from odocal.simswarm import protocol_sim
-    except ImportError:
-        return False
-    register = getattr(protocol_sim, "register", None)
-    if callable(register):
-        register()
-    elif "odocal.simswarm" not in serial.protocol_handler_packages:
-        serial.protocol_handler_packages.append("odocal.simswarm")
-    return True
+def register_url_handlers(packages: tuple[str, ...] = URL_HANDLER_PACKAGES) -> None:
+    """Add ``packages`` to :data:`serial.protocol_handler_packages` (idempotent).
+
+    pyserial imports ``<package>.protocol_<scheme>`` only when a ``<scheme>://`` URL is opened,
+    so naming a package here imports nothing; a package that is not installed is skipped.
+    """
+    for name in packages:
+        if name not in serial.protocol_handler_packages:
+            serial.protocol_handler_packages.append(name)
 
 
 def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> serial.SerialBase:
@@ -82,8 +84,7 @@ def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> 
     """
     if baudrate == FORBIDDEN_BAUD:
         raise ValueError("1200 baud resets a 3pi+ into its bootloader: refusing to open at 1200")
-    if url.startswith("sim://"):
-        register_sim_urls()
+    register_url_handlers()
     port = serial.serial_for_url(url, do_not_open=True)
     port.baudrate = baudrate
     port.timeout = timeout
