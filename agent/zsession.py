@@ -46,6 +46,13 @@ DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 MODES = ("peer", "client", "router")
 
 _RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+#: Keys set to odocal's value unless the configuration file sets them.
+_DEFAULTS = (
+    ("scouting/multicast/enabled", False),
+    ("scouting/gossip/enabled", False),
+    ("connect/retry", _RETRY),
+    ("adminspace/enabled", True),
+)
 
 
 def add_zenoh_arguments(
@@ -129,58 +136,57 @@ def make_config(
     """
     conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
     from_file = config_file is not None
-
-    def unset(key: str) -> bool:
-        if not from_file:
-            return True
-        try:
-            value = json.loads(conf.get_json(key))
-        except (zenoh.ZError, ValueError, TypeError):
-            return True
-        return (
-            value is None or value == [] or (key.endswith("endpoints") and isinstance(value, dict))
-        )
-
-    def put(key: str, value: object) -> None:
-        try:
-            conf.insert_json5(key, json.dumps(value))
-        except zenoh.ZError as exc:
-            raise ValueError(f"zenoh config {key}: {exc}") from None
-
     if mode is not None and mode not in MODES:
         raise ValueError(f"mode {mode!r}: one of {', '.join(MODES)}")
-    if mode is not None or unset("mode"):
-        put("mode", mode or "peer")
+    if mode is not None or _unset(conf, from_file, "mode"):
+        _put(conf, "mode", mode or "peer")
     # Endpoints: explicit options win; a configuration file is authoritative otherwise (its
     # `listen/endpoints: []` cannot be told from "unset", and a default plaintext listener
     # beside a file's TLS endpoints would bypass the router's access control); without a file,
     # the program's loopback defaults apply.
     if connect is not None:
-        put("connect/endpoints", list(connect))
+        _put(conf, "connect/endpoints", list(connect))
     elif not from_file:
         # a session told where to listen is a hub: it does not dial the default endpoint
-        put("connect/endpoints", [] if listen is not None else list(default_connect))
+        _put(conf, "connect/endpoints", [] if listen is not None else list(default_connect))
     if listen is not None:
-        put("listen/endpoints", list(listen))
+        _put(conf, "listen/endpoints", list(listen))
     elif not from_file:
-        put("listen/endpoints", list(default_listen))
-    for key, value in (
-        ("scouting/multicast/enabled", False),
-        ("scouting/gossip/enabled", False),
-        ("connect/retry", _RETRY),
-        ("adminspace/enabled", True),
-    ):
-        if unset(key):
-            put(key, value)
+        _put(conf, "listen/endpoints", list(default_listen))
+    for key, value in _DEFAULTS:
+        if _unset(conf, from_file, key):
+            _put(conf, key, value)
     for item in cfg:
-        key, sep, value = item.partition(":")
-        if not sep or not key:
-            raise ValueError(f"--cfg {item!r}: expected KEY:VALUE")
-        try:
-            conf.insert_json5(key, value)
-        except zenoh.ZError as exc:
-            raise ValueError(f"--cfg {item!r}: {exc}") from None
+        _put_cfg(conf, item)
     return conf
+
+
+def _unset(conf: zenoh.Config, from_file: bool, key: str) -> bool:
+    """Whether ``key`` is left to odocal's default (always, without a configuration file)."""
+    if not from_file:
+        return True
+    try:
+        value = json.loads(conf.get_json(key))
+    except (zenoh.ZError, ValueError, TypeError):
+        return True
+    return value is None or value == [] or (key.endswith("endpoints") and isinstance(value, dict))
+
+
+def _put(conf: zenoh.Config, key: str, value: object) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise ValueError(f"zenoh config {key}: {exc}") from None
+
+
+def _put_cfg(conf: zenoh.Config, item: str) -> None:
+    key, sep, value = item.partition(":")
+    if not sep or not key:
+        raise ValueError(f"--cfg {item!r}: expected KEY:VALUE")
+    try:
+        conf.insert_json5(key, value)
+    except zenoh.ZError as exc:
+        raise ValueError(f"--cfg {item!r}: {exc}") from None
 
 
 def open_session(conf: zenoh.Config | None = None) -> zenoh.Session:

@@ -1,17 +1,18 @@
 """pyserial URL handler for ``sim://``: the serial port of one simulated robot.
 
-pyserial imports ``<package>.protocol_<scheme>`` for every package in
-``serial.protocol_handler_packages`` and uses its ``Serial`` class;
-:func:`odocal.simswarm.transport.register` adds ``odocal.simswarm`` to that list (importing
-:mod:`odocal.simswarm.transport` does it). The URL syntax, the clocks and the faults are
-described in :mod:`odocal.simswarm.transport`.
+When a ``sim://`` URL is opened, pyserial imports ``<package>.protocol_sim`` for the packages in
+``serial.protocol_handler_packages`` and uses its ``Serial`` class; ``odocal.simswarm`` is put
+in that list by :func:`odocal.simswarm.transport.register` (importing
+:mod:`odocal.simswarm.transport` does it) and by the agent's link. The URL syntax and the faults
+are described in :mod:`odocal.simswarm.sim_url`, the clocks in :mod:`odocal.simswarm.transport`.
 """
 
 from __future__ import annotations
 
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
-from odocal.simswarm.transport import FleetHost, SimUrl, _Link, host_for
+from odocal.simswarm.sim_url import SimUrl
+from odocal.simswarm.transport import FleetHost, UsbLink, host_for
 
 __all__ = ["Serial"]
 
@@ -21,7 +22,7 @@ class Serial(SerialBase):
 
     def __init__(self, *args, **kwargs) -> None:
         self._host: FleetHost | None = None
-        self._link: _Link | None = None
+        self._link: UsbLink | None = None
         super().__init__(*args, **kwargs)
 
     def open(self) -> None:
@@ -89,8 +90,7 @@ class Serial(SerialBase):
 
     def reset_input_buffer(self) -> None:
         if self._host is not None and self._link is not None:
-            with self._host.cond:
-                self._link.to_host.clear()
+            self._host.clear_input(self._link)
 
     def reset_output_buffer(self) -> None:
         pass
@@ -102,12 +102,12 @@ class Serial(SerialBase):
     def unplug(self) -> None:
         """Pull this robot's USB cable (the port raises on I/O until reopened after replug)."""
         if self._host is not None and self._link is not None:
-            self._host.unplug(self._host.fleet.ids[self._link.index])
+            self._host.unplug(self._link.robot_id)
 
     def replug(self) -> None:
         """Plug the cable back in; reopen the port to talk again."""
         if self._host is not None and self._link is not None:
-            self._host.replug(self._host.fleet.ids[self._link.index])
+            self._host.replug(self._link.robot_id)
 
     @property
     def cts(self) -> bool:
@@ -124,6 +124,3 @@ class Serial(SerialBase):
     @property
     def cd(self) -> bool:
         return True
-
-
-SimSerial = Serial

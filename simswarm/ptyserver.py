@@ -7,7 +7,7 @@ while nobody has the pty open is dropped, as a real robot drops its output while
 
 Simulated time is paced to the wall clock times ``speed`` (``0`` = as fast as possible;
 default: real time if the scenario's ``motion.realtime`` is set, else as fast as possible).
-Byte loss and bit flips apply as in :mod:`odocal.simswarm.transport`.
+Byte loss and bit flips apply as on ``sim://`` ports (:mod:`odocal.simswarm.sim_url`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 from odocal.schemas import scenario as S
 from odocal.simswarm.fleet import Fleet
-from odocal.simswarm.transport import corrupt, default_speed, fault_rng
+from odocal.simswarm.sim_url import corrupt, default_speed, fault_rng
 
 
 class PtyServer:

@@ -36,8 +36,8 @@ URL query parameters
     Simulated times (s) at which the USB cable is pulled and plugged back. While unplugged,
     I/O on an open port raises :class:`serial.SerialException` (as a vanished
     ``/dev/ttyACM0`` does) and ``open()`` fails; the robot keeps running on its battery and
-    what it sends meanwhile is lost. :meth:`SimSerial.unplug` / :meth:`SimSerial.replug` do the
-    same on demand.
+    what it sends meanwhile is lost. The port's ``unplug()`` / ``replug()``
+    (:class:`odocal.simswarm.protocol_sim.Serial`) do the same on demand.
 ``fault_seed``
     Seed of the fault generator (default: the scenario seed); each robot draws from its own
     stream ``SeedSequence(fault_seed, spawn_key=(4, index))``.

@@ -1,12 +1,12 @@
-r"""Reaching simulated robots like hardware: a pyserial URL handler and a pty server.
+r"""The simulated fleets behind ``sim://`` serial ports, their clocks and their robots' USB links.
 
 ``serial.serial_for_url("sim://<robot-id>?scenario=PATH&...")`` opens the USB serial port of
-one simulated robot (call :func:`register` once, or import :mod:`odocal.simswarm.transport`,
-so pyserial finds the ``sim`` protocol in ``odocal.simswarm.protocol_sim``). Every port opened
-with the same scenario, seed, clock and speed shares one :class:`FleetHost`: one
-:class:`~odocal.simswarm.fleet.Fleet` stepping all of the scenario's robots together.
-
-URL query parameters: :mod:`odocal.simswarm.sim_url`.
+one simulated robot (:mod:`odocal.simswarm.protocol_sim`, found by pyserial once
+``odocal.simswarm`` is in ``serial.protocol_handler_packages``: :func:`register`, run on import).
+Every port opened with the same scenario, seed, clock and speed shares one :class:`FleetHost`
+(one :class:`~odocal.simswarm.fleet.Fleet` stepping all of the scenario's robots together) and
+does its I/O through the host's methods, on the :class:`UsbLink` :meth:`FleetHost.attach` gave
+it. URL query parameters, clocks and faults: :mod:`odocal.simswarm.sim_url`.
 
 Opening a port at 1200 baud does what it does to a real 32U4: the robot resets into its
 bootloader (power cycle: RAM lost, EEPROM kept) and is gone from USB for 8 simulated seconds.
@@ -27,14 +27,7 @@ from serial.serialutil import SerialException
 
 from odocal.schemas import scenario as S
 from odocal.simswarm.fleet import Fleet
-from odocal.simswarm.sim_url import (  # noqa: F401 - re-exported: the transport's public names
-    FAULT_STREAM,
-    SimUrl,
-    corrupt,
-    default_speed,
-    fault_rng,
-    resolve_scenario,
-)
+from odocal.simswarm.sim_url import SimUrl, corrupt, default_speed, fault_rng, resolve_scenario
 
 BOOTLOADER_S = 8.0
 
@@ -45,11 +38,17 @@ def register() -> None:
         serial.protocol_handler_packages.append("odocal.simswarm")
 
 
-class _Link:
-    """One robot's USB link as seen by the host."""
+class UsbLink:
+    """One robot's USB link as the host sees it: the handle a ``sim://`` port does I/O with.
 
-    def __init__(self, index: int, rng: np.random.Generator, lock: threading.RLock) -> None:
+    Its fields belong to the :class:`FleetHost` and change only under the host's lock.
+    """
+
+    def __init__(
+        self, index: int, robot_id: str, rng: np.random.Generator, lock: threading.RLock
+    ) -> None:
         self.index = index
+        self.robot_id = robot_id
         self.rng = rng
         self.port: object | None = None  # the open protocol_sim.Serial
         self.to_host = bytearray()
@@ -75,14 +74,14 @@ class FleetHost:
     scenario
         The scenario.
     clock
-        ``realtime`` or ``virtual`` (see the module docstring).
+        ``realtime`` or ``virtual`` (:mod:`odocal.simswarm.sim_url`).
     speed
         Real-time factor for ``realtime`` (0 = as fast as possible; None =
         :func:`default_speed`).
     fault_seed
         Seed of the per-robot fault streams (default the scenario seed).
     quantum_ms
-        Time quantum of the virtual clock (default one control period; module docstring).
+        Time quantum of the virtual clock (default one control period; ``sim_url``).
 
     Notes
     -----
@@ -91,8 +90,7 @@ class FleetHost:
     at a time until some blocked reader has its bytes or its timeout, and wakes only those,
     one at a time: the next when the one before blocks again (:meth:`_next_turn`), so they
     never contend for the lock and the GIL. One advance therefore costs O(robots) bookkeeping
-    and as many thread hand-offs as readers it satisfies (an earlier design woke every reader
-    at every control period: O(N²) work and N context switches per 10 ms of simulated time).
+    and as many thread hand-offs as readers it satisfies.
     """
 
     def __init__(
@@ -119,19 +117,21 @@ class FleetHost:
         self._lock = threading.RLock()
         self.cond = threading.Condition(self._lock)
         seed = scenario.seed if fault_seed is None else fault_seed
-        self.links = [_Link(i, fault_rng(seed, i), self._lock) for i in range(self.fleet.n)]
+        self.links = [
+            UsbLink(i, rid, fault_rng(seed, i), self._lock) for i, rid in enumerate(self.fleet.ids)
+        ]
         self._open = 0  # virtual clock: ports open ...
         self._waiting = 0  # ... and, of them, readers blocked until the clock moves
-        self._awaiting: dict[_Link, int] = {}  # written to, reply due by this step
-        self._turns: collections.deque[_Link] = collections.deque()  # released, not yet woken
+        self._awaiting: dict[UsbLink, int] = {}  # written to, reply due by this step
+        self._turns: collections.deque[UsbLink] = collections.deque()  # released, not yet woken
         #: virtual clock: advances, fleet.step calls, readers woken (for benchmarks)
         self.stats = {"advances": 0, "step_calls": 0, "wakeups": 0, "step_s": 0.0}
         self._thread: threading.Thread | None = None
         self._stop = False
-        self.lag_s = 0.0
 
     # ---------------------------------------------------------------------- ports and links
-    def link(self, robot_id: str) -> _Link:
+    def link(self, robot_id: str) -> UsbLink:
+        """The USB link of ``robot_id`` (:class:`SerialException` if there is no such robot)."""
         if robot_id not in self.fleet.index:
             raise SerialException(
                 f"sim://{robot_id}: no such robot in the scenario (ids: "
@@ -139,7 +139,8 @@ class FleetHost:
             )
         return self.links[self.fleet.index[robot_id]]
 
-    def attach(self, port: object, url: SimUrl) -> _Link:
+    def attach(self, port: object, url: SimUrl) -> UsbLink:
+        """Open the robot of ``url`` for ``port``: the link it then does its I/O with."""
         with self.cond:
             link = self.link(url.robot_id)
             self._schedule()
@@ -163,7 +164,8 @@ class FleetHost:
             self.cond.notify_all()
             return link
 
-    def detach(self, link: _Link) -> None:
+    def detach(self, link: UsbLink) -> None:
+        """Close the port on ``link``."""
         with self.cond:
             if link.port is not None:
                 link.port = None
@@ -174,7 +176,8 @@ class FleetHost:
             self.cond.notify_all()
             self._kick()
 
-    def set_dtr(self, link: _Link, dtr: bool) -> None:
+    def set_dtr(self, link: UsbLink, dtr: bool) -> None:
+        """Set the port's DTR line: the robot sends only while it is set (and plugged in)."""
         with self.cond:
             self.fleet.connect(link.index, dtr and link.plugged and link.port is not None)
 
@@ -191,13 +194,14 @@ class FleetHost:
             link.replug_at = None
             self.cond.notify_all()
 
-    def bootloader_reset(self, link: _Link) -> None:
+    def bootloader_reset(self, link: UsbLink) -> None:
+        """What opening at 1200 baud does: power cycle, off USB for :data:`BOOTLOADER_S`."""
         with self.cond:
             self.fleet.power_cycle(link.index)
             self._unplug(link)
             link.replug_at = self.fleet.t + BOOTLOADER_S
 
-    def _unplug(self, link: _Link) -> None:
+    def _unplug(self, link: UsbLink) -> None:
         link.plugged = False
         link.unplug_at = None
         link.to_host.clear()
@@ -215,7 +219,8 @@ class FleetHost:
                 link.replug_at = None
 
     # ------------------------------------------------------------------------------ data path
-    def write(self, link: _Link, data: bytes) -> None:
+    def write(self, link: UsbLink, data: bytes) -> None:
+        """Send ``data`` from the host to the robot, through the link's faults."""
         with self.cond:
             if not link.plugged:
                 raise SerialException("write failed: device disconnected")
@@ -225,7 +230,7 @@ class FleetHost:
                 self._awaiting[link] = fleet.step_index + self.quantum_steps
             self.cond.notify_all()  # a free-running clock resting on an idle fleet wakes up
 
-    def _pump(self) -> tuple[list[_Link], bool]:
+    def _pump(self) -> tuple[list[UsbLink], bool]:
         """Move robot output to the open ports (through the faults); apply scheduled faults.
 
         Returns the links that received bytes and whether a cable changed state.
@@ -246,12 +251,12 @@ class FleetHost:
             changed = plugged != [lk.plugged for lk in self.links]
         return got, changed
 
-    def _take(self, link: _Link, size: int) -> bytes:
+    def _take(self, link: UsbLink, size: int) -> bytes:
         out = bytes(link.to_host[:size])
         del link.to_host[:size]
         return out
 
-    def read(self, link: _Link, size: int, timeout: float | None) -> bytes:
+    def read(self, link: UsbLink, size: int, timeout: float | None) -> bytes:
         """Block like a serial port: ``size`` bytes, or fewer at the timeout."""
         with self.cond:
             if self.clock == "virtual":
@@ -269,7 +274,7 @@ class FleetHost:
                 self.cond.wait(left)
             return self._take(link, size)
 
-    def in_waiting(self, link: _Link) -> int:
+    def in_waiting(self, link: UsbLink) -> int:
         """Bytes ready to read. Virtual clock: the first empty poll answers at once (a host
         that polls then reads blocks only in the read); a second empty poll in a row lets one
         quantum pass, so a host that only polls still sees time move."""
@@ -282,7 +287,12 @@ class FleetHost:
                 link.polled = True
             return len(link.to_host)
 
-    def cancel_read(self, link: _Link) -> None:
+    def clear_input(self, link: UsbLink) -> None:
+        """Discard what the robot sent that the host has not read."""
+        with self.cond:
+            link.to_host.clear()
+
+    def cancel_read(self, link: UsbLink) -> None:
         """End a blocked ``read()`` now with what has arrived (pyserial's ``cancel_read``)."""
         with self.cond:
             self._release(link)
@@ -290,7 +300,7 @@ class FleetHost:
             self._kick()
 
     # ------------------------------------------------------------------------- virtual clock
-    def _ready(self, link: _Link) -> bool:
+    def _ready(self, link: UsbLink) -> bool:
         return (
             not link.plugged
             or link.port is None
@@ -298,7 +308,7 @@ class FleetHost:
             or self.fleet.step_index >= link.deadline
         )
 
-    def _release(self, link: _Link, later: bool = False) -> None:
+    def _release(self, link: UsbLink, later: bool = False) -> None:
         """Stop counting ``link``'s reader as blocked and wake it (lock held); ``later``: when
         the reader running now blocks again (:meth:`_next_turn`)."""
         if link.waiting:
@@ -327,7 +337,7 @@ class FleetHost:
             next(lk for lk in self.links if lk.waiting).wake.notify()
 
     def _read_virtual(
-        self, link: _Link, size: int, timeout: float | None, take: bool = True
+        self, link: UsbLink, size: int, timeout: float | None, take: bool = True
     ) -> bytes:
         fleet = self.fleet
         link.need = size
@@ -353,7 +363,7 @@ class FleetHost:
             raise SerialException("read failed: device disconnected")
         return self._take(link, size) if take else b""
 
-    def _advance_virtual(self, own: _Link | None = None, max_steps: int = 100_000) -> None:
+    def _advance_virtual(self, own: UsbLink | None = None, max_steps: int = 100_000) -> None:
         """Step until a blocked reader is satisfied; release those.
 
         Steps a quantum at a time, except while a robot owes a reply to a host write (then one
@@ -448,7 +458,6 @@ class FleetHost:
                     fleet.step(min(todo, 50))
                     self._pump()
                     self.cond.notify_all()
-                    self.lag_s = max(0, due - fleet.step_index) * period / self.speed
                     continue
                 next_wall = wall0 + (fleet.step_index + 1 - step0) * period / self.speed
                 self.cond.wait(max(0.0, next_wall - time.monotonic()))
@@ -482,14 +491,6 @@ def forget_hosts() -> None:
         for host in _HOSTS.values():
             host.stop()
         _HOSTS.clear()
-
-
-def __getattr__(name: str):
-    if name == "SimSerial":  # the port class lives in the pyserial handler module
-        from odocal.simswarm.protocol_sim import Serial
-
-        return Serial
-    raise AttributeError(name)
 
 
 register()

@@ -10,7 +10,7 @@ import serial
 
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
-from odocal.simswarm import transport
+from odocal.simswarm import protocol_sim, transport
 from odocal.simswarm.ptyserver import PtyServer
 
 SCENARIO = """seed = 21
@@ -67,7 +67,7 @@ def session(path, **q) -> bytes:
 
 def test_sim_url_hello_and_run(scenario):
     port = serial.serial_for_url(url(scenario), timeout=5.0)
-    assert isinstance(port, transport.SimSerial)
+    assert isinstance(port, protocol_sim.Serial)
     dec = sp.FrameDecoder()
     port.write(sp.encode(sp.HelloReq(seq=0)))
     got = read_until(port, dec, lambda m: isinstance(m, sp.Hello))
