@@ -54,7 +54,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from odocal.agent import refusals as R
+from odocal.agent import refusals
 from odocal.agent.assembly import RunAssembly
 from odocal.agent.commands import AGENT_VERSION, CommandServer
 from odocal.agent.endpoints import RobotEndpoints
@@ -316,7 +316,7 @@ class Agent:
 
     def _stop_robot(self) -> None:
         try:
-            R.request(self.link, lambda s: sp.Stop(seq=s), self.serial_timeout_s, retries=2)
+            refusals.request(self.link, lambda s: sp.Stop(seq=s), self.serial_timeout_s, retries=2)
         except Refused as exc:
             log.warning("%s: stop failed: %s", self.port, exc)
 

@@ -17,9 +17,9 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from odocal.agent import assembly as A
 from odocal.agent import busclient as BC
-from odocal.agent import refusals as R
+from odocal.agent import refusals
+from odocal.agent.assembly import DIRECTION_CODE, EDITION, PROCEDURE_CODE, REJECT_CODE
 from odocal.agent.link import LinkDown, RequestTimeout
 from odocal.agent.refusals import Refused
 from odocal.schemas import bus as B
@@ -68,7 +68,7 @@ class CommandServer:
             agent_version=AGENT_VERSION,
             firmware_version=hello.firmware_version if hello else "",
             protocol_version=hello.protocol_version if hello else 0,
-            edition=A.EDITION.get(hello.edition, "") if hello else "",
+            edition=EDITION.get(hello.edition, "") if hello else "",
             state=state,  # type: ignore[arg-type]
             params=agent.params.in_force,
             link=link_info,
@@ -163,7 +163,9 @@ class CommandServer:
             run = agent.runs.current
             if run is None:
                 raise Refused("not_running", "no run in progress")
-            reply = R.request(agent.link, lambda s: sp.Stop(seq=s), agent.serial_timeout_s, 2)
+            reply = refusals.request(
+                agent.link, lambda s: sp.Stop(seq=s), agent.serial_timeout_s, retries=2
+            )
             if not isinstance(reply, sp.Ack):
                 raise Refused("robot_error", f"unexpected answer to Stop: {reply!r}")
             return B.CmdReply(
@@ -190,8 +192,8 @@ class CommandServer:
             return sp.Run(
                 seq=seq,
                 run_id=serial,
-                procedure=A.PROCEDURE_CODE[cmd.procedure],
-                direction=A.DIRECTION_CODE[cmd.direction],
+                procedure=PROCEDURE_CODE[cmd.procedure],
+                direction=DIRECTION_CODE[cmd.direction],
                 laps=cmd.laps,
                 speed_mm_s=cmd.speed_mm_s,
                 size_mm=cmd.size_mm,
@@ -218,8 +220,8 @@ class CommandServer:
         if reply is None:
             raise Refused("timeout", "the robot did not answer the Run request")
         if isinstance(reply, sp.Reject):
-            code = A.REJECT_CODE.get(reply.reason, "robot_error")
+            code = REJECT_CODE.get(reply.reason, "robot_error")
             raise Refused(code, f"the robot rejected the run ({code})")
         if isinstance(reply, sp.Error):
-            raise R.robot_error(reply)
+            raise refusals.robot_error(reply)
         raise Refused("robot_error", f"unexpected answer to Run: {reply!r}")

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import zenoh
 
 from odocal.agent import busclient as BC
-from odocal.agent import refusals as R
+from odocal.agent import refusals
 from odocal.agent.refusals import Refused
 from odocal.schemas import bus as B
 from odocal.schemas import params as P
@@ -157,7 +157,7 @@ class ParamsSync:
                     raise Refused(
                         "out_of_bounds", "the robot refused the parameters as out of bounds"
                     )
-                raise R.robot_error(reply)
+                raise refusals.robot_error(reply)
             if not isinstance(reply, sp.Params) or not _same_wire(reply, wire):
                 raise Refused("readback_mismatch", f"the robot stored {reply!r}, not {wire}")
             back = self._request(lambda s: sp.ParamsGet(seq=s))
@@ -170,4 +170,4 @@ class ParamsSync:
         return in_force
 
     def _request(self, build: Callable[[int], sp.Message]) -> sp.Message:
-        return R.request(self._agent.link, build, self._agent.serial_timeout_s, retries=2)
+        return refusals.request(self._agent.link, build, self._agent.serial_timeout_s, retries=2)
