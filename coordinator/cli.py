@@ -299,6 +299,7 @@ def cmd_measure(args) -> int:
 
 
 def cmd_tracks(args) -> int:
+    from odocal.coordinator.track_svg import svg_size_mm, track_svg
     from odocal.schemas import tracks as T
 
     out = Path(args.out)
@@ -309,8 +310,8 @@ def cmd_tracks(args) -> int:
         ("square", T.UMBmarkSquare(side_mm=args.side)),
     ):
         path = out / f"{name}.svg"
-        path.write_text(track.to_svg())
-        w, h = track.svg_size_mm()
+        path.write_text(track_svg(track))
+        w, h = svg_size_mm(track)
         print(f"{path}: {w:.0f} x {h:.0f} mm; print at 100 % (the legend bar must measure 100 mm)")
     return 0
 

@@ -42,6 +42,8 @@ from odocal.schemas import keys as K
 from odocal.schemas import scenario as S
 from odocal.simswarm import fleet as F
 from odocal.simswarm import transport as T
+from odocal.simswarm.operator import SerialRunMeasurement
+from odocal.simswarm.truth import SerialRunTruth
 
 log = logging.getLogger(__name__)
 
@@ -183,10 +185,10 @@ class BusFleet:
     def start(self) -> BusFleet:
         """Hook the fleet's ground truth and measurements, start every agent."""
         fleet: F.Fleet = self.host.fleet
-        fleet.on_measurement = self._on_measurement
+        fleet.operator.on_measurement = self._on_measurement
         if self.publish_truth:
-            fleet.truth_batch = TRUTH_BATCH
-            fleet.on_truth = self._on_truth
+            fleet.truth.batch = TRUTH_BATCH
+            fleet.truth.on_batch = self._on_truth
         self._thread.start()
         for agent in self.agents.values():
             agent.start()
@@ -208,8 +210,8 @@ class BusFleet:
             "simulated %.0f s in %d steps; virtual clock %s", fleet.t, fleet.step_index,
             self.host.stats,
         )  # fmt: skip
-        fleet.on_truth = None
-        fleet.on_measurement = None
+        fleet.truth.on_batch = None
+        fleet.operator.on_measurement = None
         self.host.stop()
         self._out.put(None)
         if self._thread.is_alive():
@@ -217,7 +219,7 @@ class BusFleet:
         self._pubs.close()
 
     # --- simulator hooks (the simulator's thread: only enqueue) --------------------------------
-    def _on_measurement(self, m: F.Measurement) -> None:
+    def _on_measurement(self, m: SerialRunMeasurement) -> None:
         agent = self.agents.get(m.robot_id)
         run_id = agent.run_id_for_serial(m.run_id) if agent is not None else None
         if run_id is None:
@@ -238,7 +240,7 @@ class BusFleet:
             )
         )
 
-    def _on_truth(self, tb: F.TruthBatch) -> None:
+    def _on_truth(self, tb: SerialRunTruth) -> None:
         agent = self.agents.get(tb.robot_id)
         run_id = agent.run_id_for_serial(tb.run_id) if agent is not None else None
         if run_id is None:
@@ -257,7 +259,8 @@ class BusFleet:
         """Agent hook, before it publishes ``result``: the run's truth goes out first."""
         if self.publish_truth and result.robot_id in self._truth_seq:
             with self.host.cond:
-                self.host.fleet.flush_truth(result.robot_id)
+                fleet = self.host.fleet
+                fleet.truth.flush(fleet.robot(result.robot_id))
 
     def _publish_loop(self) -> None:
         while True:

@@ -17,7 +17,7 @@ robot:
    where the heading change is exactly :math:`\alpha = \pi` because both ticks lie on
    straights. On the turn section alone it is not: the outer sensors that see the ticks sit
    ahead of the axle, so at the exit tick the robot has turned well short of π (see
-   :func:`odocal.simswarm.sensors.steady_arc_turn`);
+   :func:`odocal.simswarm.detection.steady_arc_turn`);
 3. the calibrated parameters written with ``ParamsSet`` (EEPROM), then the tests again.
 
 Every number the robot reports comes over the serial protocol; the truth (true dimensions,
@@ -211,10 +211,10 @@ def run_demo(
         return {d: np.array(v) for d, v in out.items()}
 
     base_lin, base_umb = linear(), umbmark()
-    fleet.record_event_truth = True  # the simulator notes the true wheel paths at each frame
+    fleet.truth.record_events = True  # the simulator notes the true wheel paths at each frame
     segs = [_of(run(procedure=0, direction=k % 2), sp.Segment) for k in range(2 * runs)]
-    fleet.record_event_truth = False
-    paths = section_paths(fleet.event_truth, i)
+    fleet.truth.record_events = False
+    paths = section_paths(fleet.truth.events, i)
     rl, rr, hl, rows = seed_equations(segs, circuit.straight_mm, c_fw)
     stored = host.set_params(1, rl, rr, hl, c_fw)
     cal_lin, cal_umb = linear(), umbmark()

@@ -17,9 +17,9 @@ Control loop (every ``motion.control_period_ms``, default 10 ms), vectorised ove
    28 mm/s at 10 ms (one count is 0.28 mm), useless at the 40–70 mm/s the procedures use.
    A light low-pass (:attr:`FirmwareConfig.speed_filter`) follows.
 3. **Line position** (mm, left positive) = weighted centroid of the five readings above a
-   floor, inner sensors DN2..DN4 (:func:`odocal.simswarm.sensors.line_offset_mm`); **ticks** =
+   floor, inner sensors DN2..DN4 (:func:`odocal.simswarm.detection.line_offset_mm`); **ticks** =
    rising edges of DN1 and DN5 through ``threshold``, re-armed below ``threshold −
-   hysteresis`` (:class:`odocal.simswarm.sensors.EdgeDetector`, the seed's Fig. 2).
+   hysteresis`` (:class:`odocal.simswarm.detection.EdgeDetector`, the seed's Fig. 2).
 4. **Steering** ``u`` (mm/s, :math:`v_l = v - u`, :math:`v_r = v + u`): line PID on the line
    position; or heading hold :math:`u = L(k_\theta e_\theta - k_y e_y)` along an odometry leg;
    or an on-the-spot turn profile :math:`\omega = \operatorname{sign}(e)\min(\omega_{max},
@@ -109,7 +109,7 @@ class FirmwareConfig(msgspec.Struct, frozen=True, kw_only=True):
     threshold, hysteresis
         Tick rising-edge level and re-arm band (re-arm at ``threshold - hysteresis``).
     line_floor, line_seen
-        :func:`odocal.simswarm.sensors.line_offset_mm`: readings below ``line_floor`` weigh
+        :func:`odocal.simswarm.detection.line_offset_mm`: readings below ``line_floor`` weigh
         nothing; the line is seen when an inner sensor reads above ``line_seen``.
     speed_filter
         Wheel speed low-pass coefficient per control period.
@@ -246,7 +246,7 @@ class Firmware(HostLink, Procedures):
         self._seq = [sp.SeqCounter() for _ in range(n)]
         self.ctx: list[RunContext | None] = [None] * n
         self.stored: list[tuple[int, int, int, int, int]] = [(0, 0, 0, 0, 0)] * n
-        # tick edge detector (the rule of odocal.simswarm.sensors.edge_step, on booleans):
+        # tick edge detector (the rule of odocal.simswarm.detection.edge_step, on booleans):
         # ``low`` = armed; a robot in ``fresh`` takes its state from its next sample, no edge
         self._rise = config.threshold
         self._fall = config.threshold - config.hysteresis

@@ -1,4 +1,4 @@
-r"""The 3pi+ line sensors: geometry, reading model, rising-edge tick detection, line position.
+r"""The 3pi+ line sensors: geometry, reading model and the coverage raster they read.
 
 Geometry (robot frame: x forward from the axle midpoint, y to the robot's left)
 -------------------------------------------------------------------------------
@@ -27,25 +27,14 @@ Reading model (calibrated units, like Pololu ``readCalibrated``)
     0, 1000),
 
 with :math:`c_{ij}` the ink coverage of sensor j of robot i
-(:meth:`odocal.schemas.tracks.Ink.coverage`), a per-run ambient offset
+(:func:`odocal.simswarm.ink.coverage`), a per-run ambient offset
 :math:`a_{ij} = \bar a + \sigma_{run} z_i + \sigma_{sensor} z_{ij}`, a per-run gain
 :math:`g_{ij} = g(1 + \sigma_g z'_{ij})` (:meth:`LineSensors.draw_lighting`) and per-sample
 noise :math:`\varepsilon \sim N(0, 1)`. Every draw comes from the Generator passed in, a fixed
 number of draws per call.
 
-Rising-edge rule (the firmware's, see :func:`edge_step`)
---------------------------------------------------------
-Per outer sensor a state ∈ {unknown, low, high}; after a reset it is *unknown* and the first
-sample sets it (high if :math:`v \ge` ``rise``, else low) without an edge. Then: low and
-:math:`v \ge` ``rise`` → **rising edge**, high; high and :math:`v \le` ``fall`` → low; otherwise
-unchanged. Defaults ``rise = 500``, ``fall = 300``: 200 units of hysteresis against ~12 units
-of noise, so noise near the threshold cannot produce a second edge.
-
-The edge fires when the footprint has penetrated :math:`\delta^* = r F^{-1}((rise - a)/g)` past
-the tick's leading edge (:func:`edge_penetration_mm`; F is the disc-segment fraction): it depends
-on the ambient offset and gain, but identically for two ticks of one run, so rising-edge to
-rising-edge distances do not (the seed's Fig. 2 argument). Sampling adds a lag of
-[0, v·Δt) per edge.
+What the firmware makes of the readings (tick edges, line position) is
+:mod:`odocal.simswarm.detection`.
 """
 
 from __future__ import annotations
@@ -53,7 +42,6 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import replace
 from typing import Annotated, NamedTuple
 
 import msgspec
@@ -61,7 +49,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from odocal.schemas.tracks import Circuit, Ink, Track, disc_edge_fraction, ink_of
+from odocal.schemas.tracks import Track
+from odocal.simswarm import ink as INK
 
 FloatArray = NDArray[np.float64]
 N_SENSORS = 5
@@ -121,7 +110,9 @@ _TSIZE = _TN * _TN
 _SHIFT = TILE.bit_length() - 1
 
 
-class _Raster(NamedTuple):
+class Raster(NamedTuple):
+    """A track's coverage for one footprint radius on a tiled grid (:func:`coverage_raster`)."""
+
     x0: float  # position of node (0, 0), mm
     y0: float
     ntx: int  # tiles along x and y
@@ -131,16 +122,16 @@ class _Raster(NamedTuple):
 
 
 @functools.lru_cache(maxsize=32)
-def coverage_raster(track: Track, radius_mm: float, resolution_mm: float = 0.5) -> _Raster:
-    """:meth:`Ink.coverage` sampled on nodes ``resolution_mm`` apart, stored sparsely (cached).
+def coverage_raster(track: Track, radius_mm: float, resolution_mm: float = 0.5) -> Raster:
+    """:func:`odocal.simswarm.ink.coverage` on nodes ``resolution_mm`` apart, stored sparsely.
 
     The grid is cut into tiles of ``TILE`` × ``TILE`` cells; only tiles that a piece's bounding
     box (grown by the footprint radius) reaches are evaluated and stored, each against just
     those pieces, so memory and build time scale with the ink, not with the track's extent.
     The border is at least two nodes of zeros, so points outside read exactly 0.
     """
-    ink, h, r = ink_of(track), float(resolution_mm), float(radius_mm)
-    bounds = ink.piece_bounds(r + h)
+    ink, h, r = track.pieces(), float(resolution_mm), float(radius_mm)
+    bounds = INK.piece_bounds(ink, r + h)
     lo = bounds[:, :2].min(0) - 2 * h
     span = bounds[:, 2:].max(0) + 2 * h - lo
     ntx, nty = (np.ceil(span / (h * TILE)).astype(int)).tolist()
@@ -166,29 +157,12 @@ def coverage_raster(track: Track, radius_mm: float, resolution_mm: float = 0.5) 
     masks, group = np.unique(near, axis=0, return_inverse=True)
     for g, mask in enumerate(masks):  # tiles reached by the same pieces: one evaluation
         k = np.nonzero(group.ravel() == g)[0]
-        sub = _subset(ink, mask[:n_straight], mask[n_straight:])
+        sub = INK.subset(ink, mask[:n_straight], mask[n_straight:])
         gx = tx0[k, None, None] + node[None, None, :]
         gy = ty0[k, None, None] + node[None, :, None]
         grid = np.stack(np.broadcast_arrays(gx, gy), -1)
-        tiles[k + 1] = sub.coverage(grid, r)
-    return _Raster(float(lo[0]), float(lo[1]), ntx, nty, slots, tiles)
-
-
-def _subset(ink: Ink, straight: NDArray[np.bool_], arc: NDArray[np.bool_]) -> Ink:
-    return replace(
-        ink,
-        centre=ink.centre[straight],
-        along=ink.along[straight],
-        half_length=ink.half_length[straight],
-        half_width=ink.half_width[straight],
-        layer=ink.layer[straight],
-        arc_centre=ink.arc_centre[arc],
-        arc_radius=ink.arc_radius[arc],
-        arc_mid=ink.arc_mid[arc],
-        arc_half_sweep=ink.arc_half_sweep[arc],
-        arc_half_width=ink.arc_half_width[arc],
-        arc_layer=ink.arc_layer[arc],
-    )
+        tiles[k + 1] = INK.coverage(sub, grid, r)
+    return Raster(float(lo[0]), float(lo[1]), ntx, nty, slots, tiles)
 
 
 class LineSensors:
@@ -231,7 +205,7 @@ class LineSensors:
         self._inv_h = inv_h
         self._zoff_re, self._zoff_im = self._zoff.real.copy(), self._zoff.imag.copy()
         radii = sorted(set(self.geometry.footprint_radius_mm))
-        blank = _Raster(
+        blank = Raster(
             0.0, 0.0, 1, 1, np.zeros((1, 1), np.intp), np.zeros((1, _TN, _TN), np.float32)
         )
         rasters = [blank]  # entry 0: no track
@@ -258,6 +232,11 @@ class LineSensors:
         )
         self._cache: dict[tuple, tuple] = {}
         self._ztile: dict[int, NDArray[np.complex128]] = {}
+
+    @property
+    def raster_nbytes(self) -> int:
+        """Memory held by the coverage rasters of every track, bytes."""
+        return self._flat.nbytes
 
     def points(self, poses: ArrayLike) -> FloatArray:
         """Sensor centres (n, 5, 2) for axle poses (n, 3) in the track frame."""
@@ -335,8 +314,8 @@ class LineSensors:
 
 
 # --------------------------------------------------------------------------- compiled loops
-# One pass over the samples in machine code (numba) instead of ~30 numpy calls on arrays of
-# 5n: for fleets of 10-1,000 robots the per-call overhead, not the arithmetic, was the cost.
+# One pass over the samples in machine code (numba): on arrays of 5n samples for 10-1,000
+# robots, the per-call overhead of numpy, not the arithmetic, is the cost.
 @numba.njit(cache=True, inline="always")
 def _bilinear(gx, gy, m, origin, upper, ntx, map_base, slots, flat):
     """Bilinear interpolation of sample ``m``'s raster at grid coordinates (gx, gy): clamp to
@@ -384,138 +363,3 @@ def _respond(v, gain, offset, noise, noise_sd):
             x = v[i, j] * gain[i, j] + offset[i, j] + noise[i, j] * noise_sd
             v[i, j] = np.rint(min(max(x, 0.0), 1000.0))
     return v
-
-
-# -------------------------------------------------------------------------- firmware logic
-
-UNKNOWN, LOW, HIGH = -1, 0, 1
-RISE_THRESHOLD = 500.0
-FALL_THRESHOLD = 300.0
-
-
-def edge_step(
-    state: NDArray[np.int8],
-    readings: ArrayLike,
-    rise: float = RISE_THRESHOLD,
-    fall: float = FALL_THRESHOLD,
-) -> tuple[NDArray[np.int8], NDArray[np.bool_]]:
-    """One step of the rising-edge detector (pure). Returns ``(new_state, edges)``.
-
-    ``state`` ∈ {-1 unknown, 0 low, 1 high}, any shape; ``readings`` the same shape.
-    unknown → high if v ≥ rise else low (no edge); low ∧ v ≥ rise → edge, high;
-    high ∧ v ≤ fall → low. Requires ``fall < rise``.
-    """
-    v = np.asarray(readings)
-    up = v >= rise
-    edges = state == LOW
-    edges &= up
-    hold = state == HIGH
-    hold &= v > fall
-    hold |= up  # new state: high if v >= rise, or if high and not yet down to fall
-    return hold.view(np.int8), edges
-
-
-class EdgeDetector:
-    """Stateful wrapper of :func:`edge_step` for (n_robots, n_channels) readings."""
-
-    def __init__(
-        self,
-        n_robots: int,
-        n_channels: int = len(OUTER),
-        rise: float = RISE_THRESHOLD,
-        fall: float = FALL_THRESHOLD,
-    ) -> None:
-        if not fall < rise:
-            raise ValueError("fall: must be below rise (hysteresis)")
-        self.rise, self.fall = float(rise), float(fall)
-        self.state = np.full((n_robots, n_channels), UNKNOWN, np.int8)
-
-    def reset(self, robots: ArrayLike | None = None) -> None:
-        """Forget the state (of the given robots, a bool mask or indices, or all)."""
-        if robots is None:
-            self.state[:] = UNKNOWN
-        else:
-            self.state[robots] = UNKNOWN
-
-    def update(self, readings: ArrayLike) -> NDArray[np.bool_]:
-        """Feed one sample (n_robots, n_channels); returns the rising edges (bool, same shape)."""
-        self.state, edges = edge_step(self.state, readings, self.rise, self.fall)
-        return edges
-
-
-def line_position(
-    readings: ArrayLike, last_position: ArrayLike
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Pololu ``readLineBlack`` on calibrated readings (n, 5): 0..4000, 2000 = centred.
-
-    Weights ``v > 50`` by index·1000 (DN1 = 0, i.e. a line under the left sensor gives 0);
-    if no sensor reads > 200 the line is lost and the result is 0 or 4000 by the side of
-    ``last_position``, which is then kept. Integer division as on the robot.
-    Returns ``(position, new_last_position)``.
-    """
-    v = np.asarray(readings).astype(np.int64)
-    last = np.asarray(last_position, np.int64)
-    w = np.where(v > 50, v, 0)
-    total = w.sum(-1)
-    on_line = (v > 200).any(-1)
-    pos = (w @ (1000 * np.arange(N_SENSORS))) // np.maximum(total, 1)
-    lost = np.where(last < 2000, 0, 4000)
-    return np.where(on_line, pos, lost), np.where(on_line, pos, last)
-
-
-def line_offset_mm(
-    readings: ArrayLike, geometry: SensorGeometry, floor: float = 50.0, seen: float = 200.0
-) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Lateral line offset (n,) in mm from the inner sensors DN2..DN4 (+ = line to the left).
-
-    Weighted mean of the inner sensors' lateral positions with weights ``v − floor`` (v >
-    floor). ``seen`` is False where no inner sensor reads above ``seen``; the offset is then 0
-    and the caller keeps its last value. Use this for the line-following PID: the outer
-    sensors also see ticks.
-    """
-    v = np.asarray(readings, float)[..., list(INNER)]
-    w = np.maximum(v - floor, 0.0)
-    y = np.asarray(geometry.lateral_mm, float)[list(INNER)]
-    total = w.sum(-1)
-    off = np.where(total > 0, (w @ y) / np.maximum(total, 1e-12), 0.0)
-    return off, (v > seen).any(-1)
-
-
-# ------------------------------------------------------------------------- detection geometry
-
-
-def edge_penetration_mm(
-    offset: ArrayLike, gain: ArrayLike, radius_mm: float, rise: float = RISE_THRESHOLD
-) -> FloatArray:
-    r"""How far past an ink edge a footprint's centre is when the reading reaches ``rise``,
-    noise-free: :math:`\delta^* = r F^{-1}((rise - a)/g)` (negative: fires before the edge)."""
-    c = np.clip((rise - np.asarray(offset, float)) / np.asarray(gain, float), 0.0, 1.0)
-    u = np.linspace(-1.0, 1.0, 4001)
-    return radius_mm * np.interp(c, disc_edge_fraction(u, 1.0), u)
-
-
-def steady_arc_turn(
-    circuit: Circuit, geometry: SensorGeometry | None = None, penetration_mm: float = 0.0
-) -> FloatArray:
-    r"""Heading change between the two turn-section tick rising edges, ideal steady follower.
-
-    Assumes DN3 on the centreline everywhere, heading exactly 0 when the entry tick fires
-    (still on the straight) and steady circling at the exit tick: axle radius
-    :math:`R_a = \sqrt{R^2 - f_3^2}`. An outer sensor at (f, y) (y towards the centre) is at
-    :math:`\rho = \sqrt{f^2 + (R_a - y)^2}` and leads the axle by
-    :math:`\mathrm{atan2}(f, R_a - y)`; it fires :math:`w/2 - \delta^*` before the exit tick's
-    radial centre line, so
-
-    .. math:: \Delta\theta = \pi - \arcsin\frac{w/2 - \delta^*}{\rho} - \mathrm{atan2}(f, R_a - y).
-
-    Returns (2,) for DN1, DN5 on a ccw run (inner/outer side; swap them for cw). It is well
-    short of π: turn-section deltas between ticks must not be used with α = π.
-    """
-    g = geometry or SensorGeometry()
-    k = circuit.scale
-    r, half_w = circuit.arc_radius_mm * k, 0.5 * circuit.tick_width_mm * k
-    ra = np.sqrt(r * r - g.forward_mm[2] ** 2)
-    f = np.array([g.forward_mm[0], g.forward_mm[4]])
-    y = np.array([g.lateral_mm[0], g.lateral_mm[4]])
-    rho = np.hypot(f, ra - y)
-    return np.pi - np.arcsin((half_w - penetration_mm) / rho) - np.arctan2(f, ra - y)

@@ -216,7 +216,7 @@ def test_line_lost_aborts(host: Host):
 
 
 def test_start_on_button(host: Host):
-    host.fleet.button_delay_s = 2.0
+    host.fleet.operator.button_delay_s = 2.0
     host.send(sp.Run, run_id=5, procedure=1, direction=0, start_on_button=1)
     wait = host.until(lambda m: isinstance(m, sp.Event))
     assert wait.kind == sp.EventKind.WAITING_BUTTON

@@ -9,7 +9,9 @@ import pytest
 
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
-from odocal.simswarm.fleet import Fleet, Measurement, TruthBatch
+from odocal.simswarm.fleet import Fleet
+from odocal.simswarm.operator import SerialRunMeasurement
+from odocal.simswarm.truth import SerialRunTruth
 
 TRUE = {"wheel_radius_left_mm": 16.2, "wheel_radius_right_mm": 16.3, "half_wheelbase_mm": 42.9}
 
@@ -59,8 +61,8 @@ def test_print_scale_error():
 def test_umbmark_measurement_is_truth_plus_ruler_noise():
     noise = {"ruler_sd_mm": 0.0, "angle_gauge_sd_deg": 0.0}
     fleet = Fleet(clones(2, noise=noise))
-    got: list[Measurement] = []
-    fleet.on_measurement = got.append
+    got: list[SerialRunMeasurement] = []
+    fleet.operator.on_measurement = got.append
     fleet.run_procedure(procedure=2, direction=[0, 1], laps=1, size_mm=200, telemetry_period_ms=0)
     assert len(got) == 2 and got == fleet.measurements
     for m in got:
@@ -77,8 +79,8 @@ def test_umbmark_measurement_is_truth_plus_ruler_noise():
 
 def test_truth_stream_batches():
     fleet = Fleet(clones(3), truth_period_ms=50, truth_batch=10)
-    batches: list[TruthBatch] = []
-    fleet.on_truth = batches.append
+    batches: list[SerialRunTruth] = []
+    fleet.truth.on_batch = batches.append
     fleet.advance(0.5)
     assert batches == []  # nobody runs: no truth
     fleet.send(0, sp.Run(seq=0, run_id=7, procedure=0, direction=0))
@@ -94,13 +96,13 @@ def test_truth_stream_batches():
 
 def test_truth_of_a_run_ends_with_it_and_flushes_on_demand():
     fleet = Fleet(clones(2), truth_period_ms=50, truth_batch=10)
-    batches: list[TruthBatch] = []
-    fleet.on_truth = batches.append
+    batches: list[SerialRunTruth] = []
+    fleet.truth.on_batch = batches.append
     fleet.send(0, sp.Run(seq=0, run_id=3, procedure=1, direction=0, telemetry_period_ms=0))
     fleet.send(1, sp.Run(seq=0, run_id=4, procedure=1, direction=0, telemetry_period_ms=0))
     fleet.step(1)  # both accepted
     assert fleet.run_until(lambda: not fleet.firmware.mode.any(), 60)
-    fleet.flush_truth(0)  # robot 0's last samples at once; robot 1's with the block
+    fleet.truth.flush(0)  # robot 0's last samples at once; robot 1's with the block
     n0 = sum(len(x.t_ms) for x in batches if x.robot_id == "R0")
     fleet.advance(1.0)
     got = {r: [x for x in batches if x.robot_id == r] for r in ("R0", "R1")}

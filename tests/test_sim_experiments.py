@@ -15,7 +15,8 @@ import pytest
 
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
-from odocal.simswarm.fleet import EventTruth, Fleet
+from odocal.simswarm.fleet import Fleet
+from odocal.simswarm.truth import EventTruth
 
 
 def clones(n, rl, rr, hl, *, nominal_r=16.0, nominal_l=42.7, seed=3, **changes) -> S.Scenario:
@@ -93,7 +94,7 @@ def test_unequal_radii_separate_the_umbmark_clusters_and_calibration_collapses_t
 # ---------------------------------------------------------------- circuit: encoder deltas
 def crossing_truth(fleet: Fleet, robot: int) -> list[EventTruth]:
     """Ground truth at the first tick event of every crossing (where the Segments cut)."""
-    mine = [e for e in fleet.event_truth if e.robot == robot]
+    mine = [e for e in fleet.truth.events if e.robot == robot]
     ticks = [e for e in mine if isinstance(e.message, sp.Event) and e.message.kind == 1]
     segs = [e.message for e in mine if isinstance(e.message, sp.Segment)]
     firsts = [ticks[0]]

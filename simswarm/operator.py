@@ -1,0 +1,178 @@
+r"""The simulated operator: prints the tracks, places the robots, presses button A, measures.
+
+Everything the operator does by hand, with its errors, drawn from one random stream (the
+scenario's operator stream), in the order it happens:
+
+* **printing** the tracks, once: each print has a scale error :math:`1 + N(0, \sigma)`
+  (``noise.print_scale_sd``, clipped to ±10 %) — :meth:`SimOperator.print_scales`;
+* **lighting** at each placement: ambient offset and gain per sensor
+  (:meth:`odocal.simswarm.sensors.LineSensors.draw_lighting`) — :meth:`SimOperator.lighting`;
+* **placing** a robot at a start pose, with an error :math:`N(0, \sigma_{xy})` per axis and
+  :math:`N(0, \sigma_\psi)` in heading (``noise.placement_sd_mm``,
+  ``noise.placement_heading_sd_deg``) — :meth:`SimOperator.place`;
+* **pressing button A** :attr:`SimOperator.button_delay_s` after a run waiting for it was
+  accepted — :meth:`SimOperator.press_button_later`, :meth:`SimOperator.buttons_due`;
+* **measuring** the end pose of a successful UMBmark run :attr:`SimOperator.measure_delay_s`
+  after it ended (the robot has come to rest), with ruler noise :math:`N(0, \sigma_r)` per axis
+  and angle-gauge noise :math:`N(0, \sigma_g)` (``noise.ruler_sd_mm``,
+  ``noise.angle_gauge_sd_deg``) — :meth:`SimOperator.measure`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import msgspec
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from odocal.schemas import scenario as S
+from odocal.schemas import serial_protocol as sp
+from odocal.simswarm.sensors import Lighting, LineSensors
+
+FloatArray = NDArray[np.float64]
+
+
+class SerialRunMeasurement(msgspec.Struct, frozen=True, kw_only=True):
+    """The operator's measurement of where a robot really ended a UMBmark run (run frame).
+
+    Keyed by the **serial** run id the robot was given (the simulator knows no bus run ids;
+    :mod:`odocal.simswarm.busfleet` turns it into a bus
+    :class:`~odocal.schemas.bus.Measurement` once the robot's agent names the bus run).
+    ``x_mm``, ``y_mm``: end position of the axle centre relative to the printed origin, x along
+    the run's nominal start heading, y to its left; ``theta_deg``: end heading minus the nominal
+    start heading, wrapped to (−180, 180], plus the gauge's noise.
+    """
+
+    robot_id: str
+    run_id: int
+    x_mm: float
+    y_mm: float
+    theta_deg: float
+    source: str = "simulator"
+
+
+def perturb_pose(
+    pose: ArrayLike, rng: np.random.Generator, sd_xy_mm: float, sd_heading_rad: float
+) -> FloatArray:
+    """A placement error: ``pose`` (..., 3) plus N(0, sd) in x, y (track frame) and heading."""
+    p = np.asarray(pose, float)
+    sd = np.array([sd_xy_mm, sd_xy_mm, sd_heading_rad])
+    return p + rng.standard_normal(p.shape) * sd
+
+
+class SimOperator:
+    """The operator of a simulated fleet.
+
+    Parameters
+    ----------
+    noise
+        The scenario's ``[noise]`` table.
+    rng
+        The operator's random stream (every draw of the operator comes from it).
+    control_ms
+        The fleet's control period: delays are counted in whole control steps.
+    button_delay_s, measure_delay_s
+        How long the operator takes to press button A after a run is accepted, and after a
+        UMBmark run ends until the end pose is measured.
+
+    Attributes
+    ----------
+    measurements
+        Every :class:`SerialRunMeasurement` taken.
+    on_measurement
+        Optional callback for each measurement as it is taken.
+    """
+
+    def __init__(
+        self,
+        noise: S.Noise,
+        rng: np.random.Generator,
+        control_ms: int,
+        *,
+        button_delay_s: float = 1.0,
+        measure_delay_s: float = 1.0,
+    ) -> None:
+        self.noise = noise
+        self.rng = rng
+        self.control_ms = control_ms
+        self.button_delay_s = button_delay_s
+        self.measure_delay_s = measure_delay_s
+        self.measurements: list[SerialRunMeasurement] = []
+        self.on_measurement: Callable[[SerialRunMeasurement], None] | None = None
+        self._buttons: dict[int, int] = {}  # robot -> step to press at
+        self._measure: dict[int, tuple[int, sp.Run]] = {}  # robot -> (step, run)
+
+    def print_scales(self) -> tuple[float, float, float]:
+        """Scale errors of the circuit, strip and square prints (three draws)."""
+        scales = 1.0 + self.noise.print_scale_sd * self.rng.standard_normal(3)
+        return tuple(np.clip(scales, 0.9, 1.1).tolist())
+
+    def lighting(self, sensors: LineSensors, n: int) -> Lighting:
+        """The lighting of ``n`` placements."""
+        return sensors.draw_lighting(self.rng, n)
+
+    def place(self, nominal: ArrayLike) -> FloatArray:
+        """Where the robot really stands when put at the ``nominal`` pose (x, y, θ)."""
+        noise = self.noise
+        return perturb_pose(
+            nominal,
+            self.rng,
+            noise.placement_sd_mm,
+            math.radians(noise.placement_heading_sd_deg),
+        )
+
+    def _steps(self, seconds: float) -> int:
+        return max(1, round(seconds * 1000 / self.control_ms))
+
+    def press_button_later(self, i: int, step: int) -> None:
+        """Robot ``i`` waits for button A since control step ``step``."""
+        self._buttons[i] = step + self._steps(self.button_delay_s)
+
+    def measure_later(self, i: int, step: int, run: sp.Run) -> None:
+        """Robot ``i`` ended UMBmark ``run`` successfully at control step ``step``."""
+        self._measure[i] = (step + self._steps(self.measure_delay_s), run)
+
+    def buttons_due(self, step: int) -> list[int]:
+        """The robots whose button is pressed at ``step`` (each once)."""
+        if not self._buttons:
+            return []
+        due = [i for i, at in self._buttons.items() if at <= step]
+        for i in due:
+            del self._buttons[i]
+        return due
+
+    def measurements_due(self, step: int) -> list[tuple[int, sp.Run]]:
+        """The robots (and runs) whose end pose is measured at ``step`` (each once)."""
+        if not self._measure:
+            return []
+        due = [i for i, (at, _) in self._measure.items() if at <= step]
+        return [(i, self._measure.pop(i)[1]) for i in due]
+
+    def busy(self) -> bool:
+        """A measurement is still to be taken."""
+        return bool(self._measure)
+
+    def forget(self, i: int) -> None:
+        """Robot ``i`` lost power: no button to press, nothing to measure."""
+        self._buttons.pop(i, None)
+        self._measure.pop(i, None)
+
+    def measure(self, robot_id: str, run_id: int, end: ArrayLike) -> SerialRunMeasurement:
+        """Measure the true end pose ``end`` (x, y, θ in the run frame) with ruler and gauge."""
+        noise = self.noise
+        end = np.asarray(end, float)
+        z = self.rng.standard_normal(3)
+        th = math.degrees(math.remainder(float(end[2]), 2 * math.pi))
+        meas = SerialRunMeasurement(
+            robot_id=robot_id,
+            run_id=run_id,
+            x_mm=float(end[0]) + noise.ruler_sd_mm * float(z[0]),
+            y_mm=float(end[1]) + noise.ruler_sd_mm * float(z[1]),
+            theta_deg=th + noise.angle_gauge_sd_deg * float(z[2]),
+        )
+        self.measurements.append(meas)
+        if self.on_measurement is not None:
+            self.on_measurement(meas)
+        return meas

@@ -1,0 +1,85 @@
+"""The simulated world: one print of each track, and where each robot stands on them.
+
+Each robot lives in its own copy of the world (robots never collide); one print of each track
+(circuit, linear strip, UMBmark square) is shared by all robots. A robot's pose is in the frame
+of the track it was put on; its **run frame** has its origin at the nominal start pose of the
+run's direction, x along the nominal start heading.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from odocal.schemas import scenario as S
+from odocal.schemas import serial_protocol as sp
+from odocal.schemas import tracks as T
+from odocal.simswarm.sensors import Lighting
+
+FloatArray = NDArray[np.float64]
+
+#: Index into the fleet's tracks of each procedure's track.
+TRACK_OF_PROCEDURE = {sp.Procedure.CIRCUIT: 0, sp.Procedure.LINEAR: 1, sp.Procedure.UMBMARK: 2}
+
+
+def tracks_from_scenario(scenario: S.Scenario, scales: tuple[float, float, float]) -> list[T.Track]:
+    """Circuit, linear strip and UMBmark square as a scenario's ``[tracks]`` describes them."""
+    t = scenario.tracks
+    line = {
+        "line_width_mm": t.line_width_mm,
+        "tick_width_mm": t.tick_width_mm,
+        "tick_length_mm": t.tick_length_mm,
+    }
+    return [
+        T.Circuit(
+            straight_mm=t.straight_mm,
+            arc_radius_mm=t.circuit_arc_radius_mm,
+            scale=scales[0],
+            **line,
+        ),
+        T.LinearStrip(length_mm=t.strip_length_mm, scale=scales[1], **line),
+        T.UMBmarkSquare(side_mm=t.square_side_mm, scale=scales[2]),
+    ]
+
+
+class Placements:
+    """Where each of ``n`` robots stands: its track, its run's start pose, its lighting.
+
+    Parameters
+    ----------
+    lighting
+        The initial lighting, arrays (n, 5); updated in place at each placement.
+
+    Attributes
+    ----------
+    track_index
+        (n,) index of each robot's track, -1 for none (blank floor).
+    start_pose
+        (n, 3) nominal start pose of each robot's current run (track frame).
+    lighting
+        The robots' :class:`~odocal.simswarm.sensors.Lighting`.
+    track_arg
+        ``track_index`` as the sensors take it: an int when every robot is on one track.
+    """
+
+    def __init__(self, lighting: Lighting) -> None:
+        n = len(lighting.offset)
+        self.track_index = np.full(n, -1, dtype=np.intp)
+        self.start_pose = np.zeros((n, 3))
+        self.lighting = lighting
+        self.track_arg: int | np.ndarray = -1
+
+    def put(self, i: int, track: int, nominal: ArrayLike) -> None:
+        """Robot ``i`` starts a run on track ``track`` from the ``nominal`` start pose."""
+        self.track_index[i] = track
+        ti = self.track_index
+        self.track_arg = int(ti[0]) if (ti == ti[0]).all() else ti
+        self.start_pose[i] = nominal
+
+    def light(self, i: int, lighting: Lighting) -> None:
+        """Robot ``i``'s lighting becomes the first row of ``lighting``."""
+        self.lighting.offset[i], self.lighting.gain[i] = lighting.offset[0], lighting.gain[0]
+
+    def run_frame(self, i: int, pose: ArrayLike) -> FloatArray:
+        """Robot ``i``'s ``pose`` (track frame) in its run frame (heading not wrapped)."""
+        return T.pose_world_to_track(pose, self.start_pose[i])
