@@ -68,8 +68,7 @@ class Host:
         raise TimeoutError("no answer from the robot")
 
     def hello(self) -> sp.Hello:
-        ref = self.send(sp.HelloReq)
-        del ref
+        self.send(sp.HelloReq)
         return self.wait(lambda m: isinstance(m, sp.Hello))
 
     def run(self, run_id: int, **fields: int) -> list:
@@ -160,48 +159,36 @@ def section_paths(event_truth: list, robot: int) -> list[list[tuple[float, float
     return out
 
 
-def run_demo(
-    scenario: str = "seed-fleet",
-    robot: str = "A",
-    runs: int = 2,
-    console: Console | None = None,
-) -> dict[str, float]:
-    """Run the demo and print its tables; returns the headline numbers."""
-    con = console or Console()
-    url = f"sim://{robot}?scenario={scenario}&clock=virtual"
-    port = serial.serial_for_url(url, timeout=600.0)  # virtual clock: simulated seconds
-    fleet = port.fleet_host.fleet
-    i = fleet.robot(robot)
-    truth = fleet.truths[i]
-    host = Host(port)
-    hello = host.hello()
-    c_fw = hello.counts_per_rev_milli / 1000
-    con.print(
-        f"[bold]odocal-sim demo[/bold]: robot [cyan]{hello.robot_id}[/cyan] firmware "
-        f"{hello.firmware_version}, scenario {scenario!r} (seed {fleet.scenario.seed}), via {url}"
-    )
-    strip, circuit = fleet.tracks[1], fleet.tracks[0]
-    run_id = [0]
+class _Session:
+    """The demo's runs on one robot: its serial host, and the fleet for the operator's ruler."""
 
-    def run(**f: int) -> list:
-        run_id[0] += 1
-        with con.status(f"run {run_id[0]}: {f}", spinner="dots"):
-            return host.run(run_id[0], telemetry_period_ms=0, **f)
+    def __init__(self, host: Host, port: serial.SerialBase, console: Console, runs: int) -> None:
+        self.host, self.port, self.console, self.runs = host, port, console, runs
+        self.fleet = port.fleet_host.fleet
+        self.run_id = 0
 
-    def linear() -> np.ndarray:
+    def run(self, **f: int) -> list:
+        self.run_id += 1
+        with self.console.status(f"run {self.run_id}: {f}", spinner="dots"):
+            return self.host.run(self.run_id, telemetry_period_ms=0, **f)
+
+    def linear(self) -> np.ndarray:
+        """Reported distances (mm) of ``runs`` linear tests, alternating direction."""
         return np.array(
             [
-                _of(run(procedure=1, direction=k % 2), sp.Result)[0].distance_um / 1000
-                for k in range(runs)
+                _of(self.run(procedure=1, direction=k % 2), sp.Result)[0].distance_um / 1000
+                for k in range(self.runs)
             ]
         )
 
-    def umbmark() -> dict[int, np.ndarray]:
+    def umbmark(self) -> dict[int, np.ndarray]:
+        """Measured end poses (x, y, θ) per direction of ``runs`` UMBmark tests each."""
+        fleet, port = self.fleet, self.port
         out: dict[int, list] = {0: [], 1: []}
-        for k in range(2 * runs):
+        for k in range(2 * self.runs):
             d = k % 2
             before = len(fleet.measurements)
-            run(procedure=2, direction=d, laps=2)
+            self.run(procedure=2, direction=d, laps=2)
             port.timeout = 0.1  # virtual clock: a read timeout lets 0.1 simulated s pass
             while len(fleet.measurements) == before:  # the operator comes with the ruler
                 port.read(1)
@@ -210,16 +197,8 @@ def run_demo(
             out[d].append((m.x_mm, m.y_mm, m.theta_deg))
         return {d: np.array(v) for d, v in out.items()}
 
-    base_lin, base_umb = linear(), umbmark()
-    fleet.truth.record_events = True  # the simulator notes the true wheel paths at each frame
-    segs = [_of(run(procedure=0, direction=k % 2), sp.Segment) for k in range(2 * runs)]
-    fleet.truth.record_events = False
-    paths = section_paths(fleet.truth.events, i)
-    rl, rr, hl, rows = seed_equations(segs, circuit.straight_mm, c_fw)
-    stored = host.set_params(1, rl, rr, hl, c_fw)
-    cal_lin, cal_umb = linear(), umbmark()
-    port.close()
 
+def _sections_table(segs: list, paths: list, truth) -> Table:
     t = Table(title="Circuit sections: encoder counts × 2πR/C (true R, C) vs true wheel paths (mm)")
     for col in ("section", "runs", "left enc", "left true", "right enc", "right true"):
         t.add_column(col, justify="right")
@@ -237,15 +216,18 @@ def run_demo(
                 f"{name} {'CW' if direction else 'CCW'}", str(len(rows_d)),
                 f"{e[0]:.2f}", f"{tr[0]:.2f}", f"{e[1]:.2f}", f"{tr[1]:.2f}",
             )  # fmt: skip
-    con.print(t)
+    return t
 
+
+def _dimensions_table(hello: sp.Hello, cal: tuple, rows: np.ndarray, truth) -> Table:
+    rl, rr, hl = cal
     t = Table(title="Dimensions: seed eq. (2)/(3) on the circuit vs the truth (mm)")
     for col in ("", "R left", "R right", "L (half-wheelbase)"):
         t.add_column(col, justify="right")
     t.add_row(
         "datasheet (firmware start)", "16.000", "16.000", f"{hello.half_wheelbase_um / 1000:.3f}"
     )
-    t.add_row(f"calibrated (mean of {len(segs)} runs)", f"{rl:.3f}", f"{rr:.3f}", f"{hl:.3f}")
+    t.add_row(f"calibrated (mean of {len(rows)} runs)", f"{rl:.3f}", f"{rr:.3f}", f"{hl:.3f}")
     t.add_row("  run-to-run sd", *(f"{v:.3f}" for v in rows.std(axis=0)))
     t.add_row(
         "truth",
@@ -253,10 +235,10 @@ def run_demo(
         f"{truth.wheel_radius_right_mm:.3f}",
         f"{truth.half_wheelbase_mm:.3f}",
     )
-    con.print(t)
-    if isinstance(stored, sp.Params):
-        con.print(f"ParamsSet -> robot stores version {stored.version} (EEPROM)")
+    return t
 
+
+def _linear_table(strip, runs: int, base: np.ndarray, cal: np.ndarray, truth, radii: tuple):
     expect = strip.length_mm * strip.scale
     t = Table(title=f"Linear test: reported D − {strip.length_mm:g} mm ({runs} runs)")
     for col in ("", "mean error", "sd", "expected from truth"):
@@ -264,22 +246,24 @@ def run_demo(
     rbar = 0.5 * (truth.wheel_radius_left_mm + truth.wheel_radius_right_mm)
     t.add_row(
         "datasheet",
-        f"{(base_lin - strip.length_mm).mean():+.2f}",
-        f"{base_lin.std():.2f}",
+        f"{(base - strip.length_mm).mean():+.2f}",
+        f"{base.std():.2f}",
         f"{expect * 16.0 / rbar - strip.length_mm:+.2f}",
     )
     t.add_row(
         "calibrated",
-        f"{(cal_lin - strip.length_mm).mean():+.2f}",
-        f"{cal_lin.std():.2f}",
-        f"{expect * 0.5 * (rl + rr) / rbar - strip.length_mm:+.2f}",
+        f"{(cal - strip.length_mm).mean():+.2f}",
+        f"{cal.std():.2f}",
+        f"{expect * 0.5 * (radii[0] + radii[1]) / rbar - strip.length_mm:+.2f}",
     )
-    con.print(t)
+    return t
 
+
+def _umbmark_table(runs: int, base: dict, cal: dict) -> Table:
     t = Table(title=f"UMBmark 2 laps, end pose measured by ruler ({runs} runs per direction)")
     for col in ("", "dir", "x mm", "y mm", "θ deg", "|r| mm"):
         t.add_column(col, justify="right")
-    for name, res in (("datasheet", base_umb), ("calibrated", cal_umb)):
+    for name, res in (("datasheet", base), ("calibrated", cal)):
         for d, label in ((1, "CW"), (0, "CCW")):
             m = res[d].mean(axis=0)
             t.add_row(
@@ -290,17 +274,58 @@ def run_demo(
                 f"{m[2]:+.2f}",
                 f"{np.hypot(res[d][:, 0], res[d][:, 1]).mean():.1f}",
             )
-    con.print(t)
+    return t
+
+
+def _separation(res: dict[int, np.ndarray]) -> float:
+    """Distance between the mean CCW and CW end positions, mm."""
+    return float(np.hypot(*(res[0][:, :2].mean(0) - res[1][:, :2].mean(0))))
+
+
+def run_demo(
+    scenario: str = "seed-fleet",
+    robot: str = "A",
+    runs: int = 2,
+    console: Console | None = None,
+) -> dict[str, float]:
+    """Run the demo and print its tables; returns the headline numbers."""
+    con = console or Console()
+    url = f"sim://{robot}?scenario={scenario}&clock=virtual"
+    port = serial.serial_for_url(url, timeout=600.0)  # virtual clock: simulated seconds
+    host = Host(port)
+    demo = _Session(host, port, con, runs)
+    fleet = demo.fleet
+    i = fleet.robot(robot)
+    truth = fleet.truths[i]
+    hello = host.hello()
+    c_fw = hello.counts_per_rev_milli / 1000
+    con.print(
+        f"[bold]odocal-sim demo[/bold]: robot [cyan]{hello.robot_id}[/cyan] firmware "
+        f"{hello.firmware_version}, scenario {scenario!r} (seed {fleet.scenario.seed}), via {url}"
+    )
+    strip, circuit = fleet.tracks[1], fleet.tracks[0]
+    base_lin, base_umb = demo.linear(), demo.umbmark()
+    fleet.truth.record_events = True  # the simulator notes the true wheel paths at each frame
+    segs = [_of(demo.run(procedure=0, direction=k % 2), sp.Segment) for k in range(2 * runs)]
+    fleet.truth.record_events = False
+    paths = section_paths(fleet.truth.events, i)
+    rl, rr, hl, rows = seed_equations(segs, circuit.straight_mm, c_fw)
+    stored = host.set_params(1, rl, rr, hl, c_fw)
+    cal_lin, cal_umb = demo.linear(), demo.umbmark()
+    port.close()
+
+    con.print(_sections_table(segs, paths, truth))
+    con.print(_dimensions_table(hello, (rl, rr, hl), rows, truth))
+    if isinstance(stored, sp.Params):
+        con.print(f"ParamsSet -> robot stores version {stored.version} (EEPROM)")
+    con.print(_linear_table(strip, runs, base_lin, cal_lin, truth, (rl, rr)))
+    con.print(_umbmark_table(runs, base_umb, cal_umb))
     con.print(f"simulated time {fleet.t:.0f} s")
-
-    def sep(res: dict[int, np.ndarray]) -> float:
-        return float(np.hypot(*(res[0][:, :2].mean(0) - res[1][:, :2].mean(0))))
-
     return {
         "linear_error_mm_datasheet": float((base_lin - strip.length_mm).mean()),
         "linear_error_mm_calibrated": float((cal_lin - strip.length_mm).mean()),
-        "umbmark_cluster_separation_mm_datasheet": sep(base_umb),
-        "umbmark_cluster_separation_mm_calibrated": sep(cal_umb),
+        "umbmark_cluster_separation_mm_datasheet": _separation(base_umb),
+        "umbmark_cluster_separation_mm_calibrated": _separation(cal_umb),
         "R_left": rl,
         "R_right": rr,
         "L": hl,

@@ -254,7 +254,13 @@ class Firmware(HostLink, Procedures):
         self._fresh = np.ones(n, dtype=bool)
         self._inner_y = np.asarray(config.geometry.lateral_mm, float)[1:4]
         self.pending: set[int] = set()  # robots with messages in ``out``
-        # --- per-robot arrays (RAM) ---
+        self._allocate_ram(n)
+        self._dirty = True
+        self._refresh()
+        self._state, self._consts = self._kernel_state(), self._kernel_consts()
+
+    def _allocate_ram(self, n: int) -> None:
+        """The per-robot arrays of the control loop (the robots' RAM), at their power-up values."""
         z, zi = np.zeros, np.zeros
         self.boot_step = zi(n, dtype=np.int64)
         self.c_off = zi((2, n), dtype=np.int64)
@@ -298,9 +304,6 @@ class Firmware(HostLink, Procedures):
         self.commands = z((2, n))
         self._events = zi(n, dtype=np.int64)
         self.counts_now = self.c_prev  # the counts of the last control period
-        self._dirty = True
-        self._refresh()
-        self._state, self._consts = self._kernel_state(), self._kernel_consts()
 
     def _refresh(self) -> None:
         """Masks of who is in which mode; recomputed only after a transition."""
