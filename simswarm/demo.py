@@ -27,6 +27,7 @@ the operator's measurements) is read from the simulator.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,17 +49,22 @@ class Host:
     inbox: list = field(default_factory=list)
 
     def send(self, cls: type, **fields: int) -> int:
+        """Frame and write one ``cls`` request with the next sequence number; returns it."""
         seq = self.seq()
         self.port.write(sp.encode(cls(seq=seq, **fields)))
         return seq
 
     def pump(self) -> None:
+        """Wait for bytes (up to the port's timeout) and decode what arrived into the inbox."""
         data = self.port.read(1)
         if data:
             data += self.port.read(self.port.in_waiting)
         self.inbox += self.decoder.feed(data)
 
-    def wait(self, pred, limit: int = 100_000) -> sp.RobotMessage:
+    def wait(
+        self, pred: Callable[[sp.RobotMessage], bool], limit: int = 100_000
+    ) -> sp.RobotMessage:
+        """The first message matching ``pred`` (earlier ones are dropped)."""
         for _ in range(limit):
             for k, m in enumerate(self.inbox):
                 if pred(m):
@@ -68,6 +74,7 @@ class Host:
         raise TimeoutError("no answer from the robot")
 
     def hello(self) -> sp.Hello:
+        """Ask the robot who it is."""
         self.send(sp.HelloReq)
         return self.wait(lambda m: isinstance(m, sp.Hello))
 
@@ -88,6 +95,7 @@ class Host:
                 raise RuntimeError(f"run rejected: {got}")
 
     def set_params(self, version: int, rl: float, rr: float, hl: float, c: float) -> sp.Params:
+        """Write parameters (mm, counts per revolution) to EEPROM; the robot's answer."""
         ref = self.send(
             sp.ParamsSet,
             version=version,

@@ -119,7 +119,9 @@ class TruthRecorder:
             and (bool(self._buf) or bool((self.run >= 0).any()))
         )
 
-    def note(self, robots: Iterable[int], outboxes: list[list[sp.RobotMessage]], ph: Physics):
+    def note(
+        self, robots: Iterable[int], outboxes: list[list[sp.RobotMessage]], ph: Physics
+    ) -> None:
         """Record the truth of the Event/Segment/Result messages in the robots' outboxes."""
         for i in robots:
             for msg in outboxes[i]:
