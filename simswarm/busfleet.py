@@ -48,21 +48,20 @@ from odocal.simswarm.truth import SerialRunTruth
 log = logging.getLogger(__name__)
 
 #: Read timeout of every agent's serial link on the virtual clock, simulated seconds. A link
-#: thread wakes when bytes arrive or its read times out; with the hardware default (20 ms)
-#: every idle agent woke at every quantum (100 robots: 185,000 → 85,000 wake-ups in a short
-#: campaign at 5 s). The agent's own timeouts are wall-clock and unaffected; a running
-#: robot's telemetry wakes its agent every quantum anyway.
+#: thread wakes when bytes arrive or its read times out; at the hardware default (20 ms) every
+#: idle agent would wake at every quantum. The agent's own timeouts are wall-clock and
+#: unaffected; a running robot's telemetry wakes its agent every quantum anyway.
 VIRTUAL_READ_TIMEOUT_S = 5.0
 
 #: Reply timeout of the agents' serial requests on the virtual clock, wall seconds (the
 #: agent's default is 0.5 s). The robot answers within a control period of simulated time, but
-#: a fleet that saturates the machine takes longer than 0.5 s of wall time to get there: at
-#: 1,000 robots 543 robots failed on "the robot did not answer the Run request".
+#: a fleet that saturates the machine (1,000 robots) takes longer than 0.5 s of wall time to
+#: get there.
 VIRTUAL_SERIAL_TIMEOUT_S = 2.0
 
 #: Samples per published ground-truth batch (5 s at the fleet's 50 ms truth period; a run's
-#: last samples are flushed before its result). Small batches of a fast fleet flood the
-#: coordinator's subscriber: 100 robots at 20 samples made 1,500 batches per wall second.
+#: last samples are flushed before its result). Small batches of a fast fleet would flood the
+#: coordinator's subscriber (100 robots at 20 samples: 1,500 batches per wall second).
 TRUTH_BATCH = 100
 
 #: Virtual-clock quantum of a fleet on the bus, ms: a running robot's agent wakes once per
