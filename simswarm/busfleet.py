@@ -42,25 +42,26 @@ from odocal.schemas import keys as K
 from odocal.schemas import scenario as S
 from odocal.simswarm import fleet as F
 from odocal.simswarm import transport as T
+from odocal.simswarm.operator import SerialRunMeasurement
+from odocal.simswarm.truth import SerialRunTruth
 
 log = logging.getLogger(__name__)
 
 #: Read timeout of every agent's serial link on the virtual clock, simulated seconds. A link
-#: thread wakes when bytes arrive or its read times out; with the hardware default (20 ms)
-#: every idle agent woke at every quantum (100 robots: 185,000 → 85,000 wake-ups in a short
-#: campaign at 5 s). The agent's own timeouts are wall-clock and unaffected; a running
-#: robot's telemetry wakes its agent every quantum anyway.
+#: thread wakes when bytes arrive or its read times out; at the hardware default (20 ms) every
+#: idle agent would wake at every quantum. The agent's own timeouts are wall-clock and
+#: unaffected; a running robot's telemetry wakes its agent every quantum anyway.
 VIRTUAL_READ_TIMEOUT_S = 5.0
 
 #: Reply timeout of the agents' serial requests on the virtual clock, wall seconds (the
 #: agent's default is 0.5 s). The robot answers within a control period of simulated time, but
-#: a fleet that saturates the machine takes longer than 0.5 s of wall time to get there: at
-#: 1,000 robots 543 robots failed on "the robot did not answer the Run request".
+#: a fleet that saturates the machine (1,000 robots) takes longer than 0.5 s of wall time to
+#: get there.
 VIRTUAL_SERIAL_TIMEOUT_S = 2.0
 
 #: Samples per published ground-truth batch (5 s at the fleet's 50 ms truth period; a run's
-#: last samples are flushed before its result). Small batches of a fast fleet flood the
-#: coordinator's subscriber: 100 robots at 20 samples made 1,500 batches per wall second.
+#: last samples are flushed before its result). Small batches of a fast fleet would flood the
+#: coordinator's subscriber (100 robots at 20 samples: 1,500 batches per wall second).
 TRUTH_BATCH = 100
 
 #: Virtual-clock quantum of a fleet on the bus, ms: a running robot's agent wakes once per
@@ -183,10 +184,10 @@ class BusFleet:
     def start(self) -> BusFleet:
         """Hook the fleet's ground truth and measurements, start every agent."""
         fleet: F.Fleet = self.host.fleet
-        fleet.on_measurement = self._on_measurement
+        fleet.operator.on_measurement = self._on_measurement
         if self.publish_truth:
-            fleet.truth_batch = TRUTH_BATCH
-            fleet.on_truth = self._on_truth
+            fleet.truth.batch = TRUTH_BATCH
+            fleet.truth.on_batch = self._on_truth
         self._thread.start()
         for agent in self.agents.values():
             agent.start()
@@ -208,8 +209,8 @@ class BusFleet:
             "simulated %.0f s in %d steps; virtual clock %s", fleet.t, fleet.step_index,
             self.host.stats,
         )  # fmt: skip
-        fleet.on_truth = None
-        fleet.on_measurement = None
+        fleet.truth.on_batch = None
+        fleet.operator.on_measurement = None
         self.host.stop()
         self._out.put(None)
         if self._thread.is_alive():
@@ -217,7 +218,7 @@ class BusFleet:
         self._pubs.close()
 
     # --- simulator hooks (the simulator's thread: only enqueue) --------------------------------
-    def _on_measurement(self, m: F.Measurement) -> None:
+    def _on_measurement(self, m: SerialRunMeasurement) -> None:
         agent = self.agents.get(m.robot_id)
         run_id = agent.run_id_for_serial(m.run_id) if agent is not None else None
         if run_id is None:
@@ -238,7 +239,7 @@ class BusFleet:
             )
         )
 
-    def _on_truth(self, tb: F.TruthBatch) -> None:
+    def _on_truth(self, tb: SerialRunTruth) -> None:
         agent = self.agents.get(tb.robot_id)
         run_id = agent.run_id_for_serial(tb.run_id) if agent is not None else None
         if run_id is None:
@@ -257,7 +258,8 @@ class BusFleet:
         """Agent hook, before it publishes ``result``: the run's truth goes out first."""
         if self.publish_truth and result.robot_id in self._truth_seq:
             with self.host.cond:
-                self.host.fleet.flush_truth(result.robot_id)
+                fleet = self.host.fleet
+                fleet.truth.flush(fleet.robot(result.robot_id))
 
     def _publish_loop(self) -> None:
         while True:

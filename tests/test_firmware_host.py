@@ -31,6 +31,7 @@ import pytest
 from odocal.schemas import params as P
 from odocal.schemas import serial_protocol as sp
 from odocal.schemas import tracks as T
+from odocal.simswarm.ink import track_coverage
 
 ROOT = Path(__file__).resolve().parents[1]
 FIRMWARE = ROOT / "firmware"
@@ -188,7 +189,7 @@ class Plant:
                 for y in SENSOR_LATERAL
             ]
         )
-        return [int(v) for v in np.rint(1000.0 * self.track.coverage(pts, FOOTPRINT))]
+        return [int(v) for v in np.rint(1000.0 * track_coverage(self.track, pts, FOOTPRINT))]
 
 
 class CoreProcess:
