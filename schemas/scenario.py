@@ -56,7 +56,6 @@ from __future__ import annotations
 import re
 import tomllib
 from collections.abc import Sequence
-from importlib.resources import files
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -99,7 +98,6 @@ __all__ = [
     "TRUTH_STREAM",
     "Tolerance",
     "Tracks",
-    "example_scenarios",
     "generated_ids",
     "load_scenario",
     "parse_scenario",
@@ -370,9 +368,3 @@ def load_scenario(path: str | Path) -> Scenario:
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: cannot read scenario: {exc}") from exc
     return parse_scenario(text, source=str(path))
-
-
-def example_scenarios() -> dict[str, Path]:
-    """The example scenario files shipped in ``odocal.simswarm`` (name -> path)."""
-    folder = Path(str(files("odocal.simswarm") / "scenarios"))
-    return {p.stem: p for p in sorted(folder.glob("*.toml"))}

@@ -43,6 +43,7 @@ from odocal.schemas import scenario as S
 from odocal.simswarm import fleet as F
 from odocal.simswarm import transport as T
 from odocal.simswarm.operator import SerialRunMeasurement
+from odocal.simswarm.sim_url import resolve_scenario
 from odocal.simswarm.truth import SerialRunTruth
 
 log = logging.getLogger(__name__)
@@ -149,7 +150,7 @@ class BusFleet:
         agent_options: dict | None = None,
     ) -> None:
         self.session = session
-        self.scenario_path = T.resolve_scenario(str(scenario))
+        self.scenario_path = resolve_scenario(str(scenario))
         self.scenario = S.load_scenario(self.scenario_path)
         self.fleet = K.check_chunk(fleet or self.scenario.fleet, "fleet")
         self.keys = K.Keys(self.fleet)

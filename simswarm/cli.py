@@ -22,7 +22,7 @@ from odocal.schemas import scenario as S
 
 
 def _scenario(name: str) -> S.Scenario:
-    from odocal.simswarm.transport import resolve_scenario
+    from odocal.simswarm.sim_url import resolve_scenario
 
     return S.load_scenario(resolve_scenario(name))
 

@@ -7,7 +7,7 @@ URL query parameters
 --------------------
 ``scenario``
     A scenario file path, or the name of a shipped example (``default``, ``seed-fleet``,
-    ``large``, ...; :func:`odocal.schemas.scenario.example_scenarios`). Default ``default``.
+    ``large``, ...; :func:`odocal.simswarm.scenario_files.example_scenarios`). Default ``default``.
 ``seed``
     Override the scenario's seed.
 ``clock``
@@ -54,6 +54,7 @@ import numpy as np
 from serial.serialutil import SerialException
 
 from odocal.schemas import scenario as S
+from odocal.simswarm.scenario_files import example_scenarios
 
 FAULT_STREAM = 4
 _PARAMS = {"scenario", "seed", "clock", "speed", "loss", "flip", "unplug_at", "replug_at"}
@@ -92,7 +93,7 @@ def resolve_scenario(name: str) -> Path:
         if not p.exists():
             raise SerialException(f"sim://: scenario file {name!r} not found")
         return p.resolve()
-    examples = S.example_scenarios()
+    examples = example_scenarios()
     if name not in examples:
         raise SerialException(
             f"sim://: unknown scenario {name!r} (a .toml path or one of {sorted(examples)})"

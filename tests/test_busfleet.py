@@ -13,6 +13,7 @@ from odocal.agent import zsession as Z
 from odocal.schemas import bus as B
 from odocal.simswarm import transport
 from odocal.simswarm.busfleet import BusFleet, sim_url
+from odocal.simswarm.sim_url import SimUrl
 
 
 def wait_for(q, pred, timeout: float = 60.0):
@@ -50,7 +51,7 @@ def rig():
 
 def test_sim_url_round_trips_through_the_transport_parser() -> None:
     url = sim_url("r01", "default", clock="virtual", speed=0, loss=0.01, fault_seed=3)
-    parsed = transport.SimUrl.parse(url)
+    parsed = SimUrl.parse(url)
     got = (parsed.robot_id, parsed.clock, parsed.loss, parsed.fault_seed)
     assert got == ("r01", "virtual", 0.01, 3)
     with pytest.raises(ValueError, match="not in the scenario"):

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from odocal.schemas import params as P
 from odocal.schemas import scenario as S
+from odocal.simswarm.scenario_files import example_scenarios
 
 EXAMPLE = """\
 seed = 7
@@ -83,7 +84,7 @@ def test_seed_is_required() -> None:
 
 @pytest.mark.parametrize("name", ["default", "seed-fleet", "large", "reference"])
 def test_example_files_parse(name: str) -> None:
-    files = S.example_scenarios()
+    files = example_scenarios()
     assert {"default", "seed-fleet", "large", "reference"} <= set(files)
     sc = S.load_scenario(files[name])
     ids = sc.robot_ids()
@@ -91,7 +92,7 @@ def test_example_files_parse(name: str) -> None:
 
 
 def test_example_file_contents() -> None:
-    files = S.example_scenarios()
+    files = example_scenarios()
     assert S.load_scenario(files["default"]).generate == 3
     assert S.load_scenario(files["large"]).robot_ids()[-1] == "r99"
     seed = {t.id: t for t in S.load_scenario(files["seed-fleet"]).robots()}
@@ -279,7 +280,7 @@ def test_given_motor_gains_kept() -> None:
 
 
 def test_structs_round_trip() -> None:
-    sc = S.load_scenario(S.example_scenarios()["seed-fleet"])
+    sc = S.load_scenario(example_scenarios()["seed-fleet"])
     assert msgspec.convert(msgspec.to_builtins(sc), S.Scenario) == sc
 
 
@@ -314,7 +315,7 @@ def test_replace_validates() -> None:
 
 
 def test_reference_file_lists_every_default() -> None:
-    ref_path = S.example_scenarios()["reference"]
+    ref_path = example_scenarios()["reference"]
     ref = S.load_scenario(ref_path)
     assert ref == S.parse_scenario("seed = 7\n")
     text = ref_path.read_text()
