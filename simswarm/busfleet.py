@@ -40,8 +40,8 @@ from odocal.agent.bridge import Agent
 from odocal.schemas import bus as B
 from odocal.schemas import keys as K
 from odocal.schemas import scenario as S
-from odocal.simswarm import fleet as F
-from odocal.simswarm import transport as T
+from odocal.simswarm import transport
+from odocal.simswarm.fleet import Fleet
 from odocal.simswarm.operator import SerialRunMeasurement
 from odocal.simswarm.sim_url import resolve_scenario
 from odocal.simswarm.truth import SerialRunTruth
@@ -162,7 +162,7 @@ class BusFleet:
         if unknown:
             raise ValueError(f"robots not in the scenario: {', '.join(unknown)}")
         self.urls = {rid: sim_url(rid, self.scenario_path, **url_opts) for rid in chosen}
-        self.host = T.host_for(next(iter(self.urls.values())))
+        self.host = transport.host_for(next(iter(self.urls.values())))
         options = dict(agent_options or {})
         if clock == "virtual":
             link = {"read_timeout_s": VIRTUAL_READ_TIMEOUT_S, **options.get("link_options", {})}
@@ -184,7 +184,7 @@ class BusFleet:
 
     def start(self) -> BusFleet:
         """Hook the fleet's ground truth and measurements, start every agent."""
-        fleet: F.Fleet = self.host.fleet
+        fleet: Fleet = self.host.fleet
         fleet.operator.on_measurement = self._on_measurement
         if self.publish_truth:
             fleet.truth.batch = TRUTH_BATCH
@@ -371,7 +371,7 @@ def main_run(args: argparse.Namespace) -> int:
         if fleet is not None:
             fleet.close()
         Z.close_session(session)
-        T.forget_hosts()
+        transport.forget_hosts()
 
 
 def main(argv: list[str] | None = None) -> int:

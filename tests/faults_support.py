@@ -683,7 +683,7 @@ def main(argv: list[str] | None = None) -> int:
     :meth:`FleetHost.replug`, waiting on the simulated clock)."""
     from odocal.agent import zsession as Z
     from odocal.simswarm import busfleet as BF
-    from odocal.simswarm import transport as T
+    from odocal.simswarm import transport
 
     parser = argparse.ArgumentParser(prog="faults_support.py unplug-sim")
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -749,7 +749,7 @@ def main(argv: list[str] | None = None) -> int:
             fleet.host.cond.notify_all()
         fleet.close()
         Z.close_session(session)
-        T.forget_hosts()
+        transport.forget_hosts()
     return 0
 
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from odocal.schemas import kinematics as K
+from odocal.schemas import kinematics
 from odocal.schemas import params as P
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
@@ -179,7 +179,7 @@ def test_odometry_is_the_exact_arc_of_its_counts_with_params_in_force(host: Host
     start = of(msgs, sp.Event)[0]
     cl = np.array([start.counts_left] + [t.counts_left for t in tel])
     cr = np.array([start.counts_right] + [t.counts_right for t in tel])
-    poses = K.odometry_from_counts([0, 0, 0], cl, cr, 16.1, 16.3, 43.0, 358.3)
+    poses = kinematics.odometry_from_counts([0, 0, 0], cl, cr, 16.1, 16.3, 43.0, 358.3)
     last = tel[-1]
     assert poses[-1, 0] * 1000 == pytest.approx(last.x_um, abs=2)
     assert poses[-1, 1] * 1000 == pytest.approx(last.y_um, abs=2)

@@ -229,7 +229,7 @@ class CoSim:
     """simswarm's Firmware and the C++ core, each with its own identical plant, in lockstep."""
 
     def __init__(self, exe: Path, track=None, pose=(0.0, 0.0, 0.0), **body) -> None:
-        from odocal.simswarm import firmware as F
+        from odocal.simswarm import firmware
         from odocal.simswarm import sensors as SN
 
         geometry = SN.SensorGeometry(
@@ -237,7 +237,9 @@ class CoSim:
             lateral_mm=SENSOR_LATERAL,
             footprint_radius_mm=(FOOTPRINT,) * 5,
         )
-        self.fw = F.Firmware(["r01"], F.FirmwareConfig(geometry=geometry), P.datasheet())
+        self.fw = firmware.Firmware(
+            ["r01"], firmware.FirmwareConfig(geometry=geometry), P.datasheet()
+        )
         self.plants = (Plant(track, pose, **body), Plant(track, pose, **body))
         self.core = CoreProcess(exe)
         self.decoder = sp.FrameDecoder()  # reads the core's frames (the agent's view)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from odocal.schemas import kinematics as K
+from odocal.schemas import kinematics
 from odocal.schemas import params as P
 from odocal.simswarm.physics import Physics, PhysicsConfig
 
@@ -69,7 +69,7 @@ def test_true_pose_is_exact_arc_at_constant_wheel_speeds():
     start = ph.pose()[0].copy()
     v = ph.omega[:, 0] * ph.radius[:, 0]
     drive(ph, [[10.0], [30.0]], 3.0)
-    expect = K.constant_speed_pose(start, v[0], v[1], 43.0, 3.0)
+    expect = kinematics.constant_speed_pose(start, v[0], v[1], 43.0, 3.0)
     assert np.allclose(ph.pose()[0], expect, atol=1e-6)
 
 
