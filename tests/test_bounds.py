@@ -6,32 +6,32 @@ import msgspec
 import numpy as np
 import pytest
 
-from odocal.coordinator.estimation import bounds as B
+from odocal.coordinator.estimation import bounds
 from odocal.coordinator.estimation.records import CampaignDesign, CircuitTrack, NoiseModel
 
 DESIGN = CampaignDesign()
 
 
 def test_fisher_is_symmetric_positive_definite_and_adds_over_runs():
-    fi = B.fisher_information(DESIGN)
+    fi = bounds.fisher_information(DESIGN)
     np.testing.assert_allclose(fi, fi.T, rtol=1e-6)
     assert np.all(np.linalg.eigvalsh(fi) > 0)
     double = msgspec.structs.replace(
         DESIGN, circuit_ccw=10, circuit_cw=10, linear_runs=20, umbmark_ccw=10, umbmark_cw=10
     )
-    np.testing.assert_allclose(B.fisher_information(double), 2 * fi, rtol=1e-6)
+    np.testing.assert_allclose(bounds.fisher_information(double), 2 * fi, rtol=1e-6)
 
 
 def test_parts_add_up_to_the_whole():
-    parts = [B.fisher_information(DESIGN, parts=[p]) for p in B.PARTS]
-    np.testing.assert_allclose(sum(parts), B.fisher_information(DESIGN), rtol=1e-6)
+    parts = [bounds.fisher_information(DESIGN, parts=[p]) for p in bounds.PARTS]
+    np.testing.assert_allclose(sum(parts), bounds.fisher_information(DESIGN), rtol=1e-6)
 
 
 def test_bound_matches_the_first_order_budget():
     """Circuit only: σ_L/L ≈ σ_α/α per run, σ_α the T1→T3 heading noise (two ticks' heading,
     both wheels' slip over ≈ 1,930 mm and quantisation at T1 and T3), shrinking with √n."""
-    only = B.crlb(DESIGN, parts=["circuit"])
-    nz, L = NoiseModel(), B.TYPICAL_TRUTH[2]
+    only = bounds.crlb(DESIGN, parts=["circuit"])
+    nz, L = NoiseModel(), bounds.TYPICAL_TRUTH[2]
     k = 2 * np.pi * 16.25 / 358.33  # mm per count
     travel = 2 * (150 * np.pi + 500)  # both wheels, T1→T3
     var_alpha = (
@@ -40,35 +40,35 @@ def test_bound_matches_the_first_order_budget():
     budget = L * np.sqrt(var_alpha) / np.pi / np.sqrt(10)
     assert only.se[2] == pytest.approx(budget, rel=0.15)
     # more noise, looser bound; a bigger turn angle, a tighter L
-    loud = B.crlb(DESIGN, noise=NoiseModel(tick_sd_mm=1.4), parts=["circuit"])
+    loud = bounds.crlb(DESIGN, noise=NoiseModel(tick_sd_mm=1.4), parts=["circuit"])
     assert loud.se[0] > only.se[0]
     two_pi = msgspec.structs.replace(DESIGN, circuit=CircuitTrack(turn_rad=2 * np.pi))
-    assert B.crlb(two_pi, parts=["circuit"]).se[2] < 0.65 * only.se[2]
+    assert bounds.crlb(two_pi, parts=["circuit"]).se[2] < 0.65 * only.se[2]
 
 
 def test_constrained_bound_is_tighter_and_respects_the_constraint():
-    full = B.crlb(DESIGN)
-    known = B.crlb(DESIGN, known_mean_radius=True)
+    full = bounds.crlb(DESIGN)
+    known = bounds.crlb(DESIGN, known_mean_radius=True)
     assert np.all(np.array(known.se) <= np.array(full.se) + 1e-12)
     g = np.array([1 / 16.0, 1 / 16.0, 0.0])
     assert abs(g @ np.array(known.cov) @ g) < 1e-14
 
 
 def test_predictions_and_runs_needed():
-    pred = B.predict_standard_errors(DESIGN)
+    pred = bounds.predict_standard_errors(DESIGN)
     assert set(pred) == {"all", "circuit", "circuit+linear", "umbmark (mean radius known)"}
     assert np.all(np.array(pred["all"]) <= np.array(pred["circuit+linear"]) + 1e-12)
     assert np.all(np.array(pred["circuit+linear"]) <= np.array(pred["circuit"]) + 1e-12)
     target = (np.nan, np.nan, pred["all"][2] / 2)
-    k, scaled = B.runs_needed(target, DESIGN)
+    k, scaled = bounds.runs_needed(target, DESIGN)
     assert k == 4 and scaled.circuit_ccw == 20 and scaled.umbmark_cw == 20
-    assert B.crlb(scaled).se[2] <= target[2] * (1 + 1e-6)
-    assert B.runs_needed((1.0, 1.0, 1.0), DESIGN)[0] == 1
+    assert bounds.crlb(scaled).se[2] <= target[2] * (1 + 1e-6)
+    assert bounds.runs_needed((1.0, 1.0, 1.0), DESIGN)[0] == 1
     with pytest.raises(ValueError):
-        B.runs_needed((1e-6, 1e-6, 1e-6), DESIGN)
+        bounds.runs_needed((1e-6, 1e-6, 1e-6), DESIGN)
 
 
-def _check(mc: B.MonteCarlo, eff_max: float) -> None:
+def _check(mc: bounds.MonteCarlo, eff_max: float) -> None:
     joint, seed = mc.estimators["joint"], mc.estimators["seed"]
     assert np.all(np.array(joint.efficiency) <= eff_max), joint.efficiency
     assert np.all(np.array(joint.sd) < np.array(seed.sd)), (joint.sd, seed.sd)
@@ -79,11 +79,11 @@ def _check(mc: B.MonteCarlo, eff_max: float) -> None:
 
 
 def test_joint_estimator_is_within_the_target_factor_of_the_bound():
-    mc = B.monte_carlo((15.97, 16.03, 42.95), n_seeds=200, seed=70_000)
+    mc = bounds.monte_carlo((15.97, 16.03, 42.95), n_seeds=200, seed=70_000)
     _check(mc, 1.25)
 
 
 @pytest.mark.slow
 def test_efficiency_over_many_seeds():
-    mc = B.monte_carlo((15.97, 16.03, 42.95), n_seeds=1000, seed=90_000)
+    mc = bounds.monte_carlo((15.97, 16.03, 42.95), n_seeds=1000, seed=90_000)
     _check(mc, 1.2)

@@ -6,7 +6,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from odocal.coordinator.estimation import synthetic as S
+from odocal.coordinator.estimation import synthetic
 from odocal.coordinator.estimation.joint import JointProblem, joint_estimate
 from odocal.coordinator.estimation.records import (
     CampaignDesign,
@@ -29,10 +29,10 @@ def test_expected_campaign_gives_the_truth_exactly(radius, offset, lag):
     """Whatever the sensors' lead (the turn section up to 13 % short of π; 0.37 rad short in
     the simulator's default scenario), no bias."""
     design = CampaignDesign(circuit=CircuitTrack(arc_radius_mm=radius))
-    camp = S.campaign(np.random.default_rng(0), TRUTH, design=design, expected=True)
-    if offset != S.SENSOR_OFFSET_MM or lag is not None:
+    camp = synthetic.campaign(np.random.default_rng(0), TRUTH, design=design, expected=True)
+    if offset != synthetic.SENSOR_OFFSET_MM or lag is not None:
         circuits = tuple(
-            S.circuit_run(
+            synthetic.circuit_run(
                 np.random.default_rng(0), TRUTH, r.direction, track=design.circuit,
                 sensor_offset_mm=offset, lag_rad=lag, expected=True,
             )
@@ -53,7 +53,7 @@ def test_expected_campaign_gives_the_truth_exactly(radius, offset, lag):
 def test_the_split_at_the_arc_exit_tick_does_not_matter():
     """Moving counts between the turn section and the second straight (same T1→T3 sums)
     changes nothing: neither section is used on its own."""
-    camp = S.campaign(np.random.default_rng(6), TRUTH)
+    camp = synthetic.campaign(np.random.default_rng(6), TRUTH)
     moved = tuple(
         msgspec.structs.replace(
             r,
@@ -77,7 +77,9 @@ def test_circuit_residual_covariance_matches_the_noise_it_models(noise):
     makes the two heading residuals correlate by ≈ −0.4)."""
     rng = np.random.default_rng(1)
     runs = tuple(
-        S.circuit_run(rng, TRUTH, d, noise=noise) for d in ("ccw", "cw") for _ in range(1500)
+        synthetic.circuit_run(rng, TRUTH, d, noise=noise)
+        for d in ("ccw", "cw")
+        for _ in range(1500)
     )
     prob = JointProblem(RobotRuns(circuits=runs), noise)
     blk = prob.blocks[0]
@@ -100,7 +102,7 @@ def test_circuit_residual_covariance_matches_the_noise_it_models(noise):
     "truth", [(14.03, 16.23, 42.39), (16.17, 16.20, 43.56)], ids=["tyre-removed", "wheels-levered"]
 )
 def test_table_one_robots_are_measured(truth):
-    camp = S.campaign(np.random.default_rng(11), truth)
+    camp = synthetic.campaign(np.random.default_rng(11), truth)
     est = joint_estimate(camp, noise=NOISE)
     err = np.abs(np.array(est.values) - truth)
     assert np.all(err < 4 * np.array(est.se)), (est.values, est.se)
@@ -109,14 +111,14 @@ def test_table_one_robots_are_measured(truth):
 
 def test_works_without_the_circuit():
     """UMBmark + linear only: an estimate independent of the circuit."""
-    camp = S.campaign(np.random.default_rng(2), TRUTH)
+    camp = synthetic.campaign(np.random.default_rng(2), TRUTH)
     est = joint_estimate(RobotRuns(linears=camp.linears, umbmarks=camp.umbmarks), noise=NOISE)
     assert np.all(np.abs(np.array(est.values) - TRUTH) < 4 * np.array(est.se))
 
 
 def test_chi2_scaling_widens_intervals_when_the_noise_model_is_too_optimistic():
     loud = NoiseModel(tick_sd_mm=2.0, heading_sd_rad=np.radians(2.0), ruler_sd_mm=3.0)
-    camp = S.campaign(np.random.default_rng(3), TRUTH, noise=loud)
+    camp = synthetic.campaign(np.random.default_rng(3), TRUTH, noise=loud)
     auto = joint_estimate(camp, noise=NOISE, scale="auto")
     model = joint_estimate(camp, noise=NOISE, scale="model")
     assert auto.info["reduced_chi2"] > 2 and auto.info["fit_p_value"] < 1e-6
@@ -126,7 +128,7 @@ def test_chi2_scaling_widens_intervals_when_the_noise_model_is_too_optimistic():
 
 def test_group_scaling_reweights_only_the_data_type_that_is_noisier_than_stated():
     scrubby = NoiseModel(spot_turn_heading_sd_rad=np.radians(1.2))
-    camp = S.campaign(np.random.default_rng(4), TRUTH, noise=scrubby)
+    camp = synthetic.campaign(np.random.default_rng(4), TRUTH, noise=scrubby)
     est = joint_estimate(camp, noise=NOISE, scale="groups")
     assert est.info["scale_umbmark"] > 3
     assert est.info["scale_circuit"] < 1.5 and est.info["scale_linear"] < 2
@@ -144,7 +146,9 @@ def _study(n_seeds: int, seed0: int):
     errs = {"seed": [], "joint": []}
     covers = []
     for s in range(n_seeds):
-        camp = S.campaign(np.random.default_rng(seed0 + s), TRUTH, design=design, noise=NOISE)
+        camp = synthetic.campaign(
+            np.random.default_rng(seed0 + s), TRUTH, design=design, noise=NOISE
+        )
         j = joint_estimate(camp, noise=NOISE)
         sd = seed_estimate(camp.circuits, path_factor=NOISE.path_factor).estimate
         errs["joint"].append(np.array(j.values) - TRUTH)

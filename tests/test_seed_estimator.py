@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from odocal.coordinator.estimation import synthetic as S
+from odocal.coordinator.estimation import synthetic
 from odocal.coordinator.estimation.records import (
     CircuitRun,
     CircuitTrack,
@@ -17,7 +17,7 @@ from odocal.coordinator.estimation.records import (
     direction_sign,
 )
 from odocal.coordinator.estimation.seed import seed_estimate, seed_run_estimate
-from odocal.schemas import kinematics as K
+from odocal.schemas import kinematics
 
 NOISE = NoiseModel()
 TRUTH = (16.21, 16.27, 42.95)
@@ -25,7 +25,7 @@ TRUTH = (16.21, 16.27, 42.95)
 
 def _circuits(rng, truth, n_per_dir=5, noise=NOISE, expected=False):
     return [
-        S.circuit_run(rng, truth, d, noise=noise, expected=expected, run_id=f"{d}{i}")
+        synthetic.circuit_run(rng, truth, d, noise=noise, expected=expected, run_id=f"{d}{i}")
         for d in ("ccw", "cw")
         for i in range(n_per_dir)
     ]
@@ -49,7 +49,7 @@ def _literal_seed(run: CircuitRun, path_factor: float = NOISE.path_factor):
 @pytest.mark.parametrize(("radius", "offset"), [(150, 38), (100, 40), (300, 40), (150, 0)])
 def test_noise_free_run_gives_the_true_dimensions(direction, radius, offset):
     track = CircuitTrack(arc_radius_mm=radius)
-    run = S.circuit_run(
+    run = synthetic.circuit_run(
         np.random.default_rng(0), TRUTH, direction, track=track, sensor_offset_mm=offset,
         expected=True,
     )  # fmt: skip
@@ -68,7 +68,7 @@ def test_the_literal_turn_section_is_short_and_the_span_to_the_last_tick_is_not(
     T0→T1 and eq. 3 on T1→T3 are exact."""
     track = CircuitTrack(arc_radius_mm=radius)
     for direction in ("ccw", "cw"):
-        run = S.circuit_run(
+        run = synthetic.circuit_run(
             np.random.default_rng(0), TRUTH, direction, track=track, sensor_offset_mm=40,
             expected=True,
         )  # fmt: skip
@@ -88,7 +88,7 @@ def test_noisy_runs_with_the_real_split_bias_the_old_equations_and_not_the_new_o
     own uncertainty."""
     rng = np.random.default_rng(5)
     runs = [
-        S.circuit_run(rng, TRUTH, d, sensor_offset_mm=40, run_id=f"{d}{i}")
+        synthetic.circuit_run(rng, TRUTH, d, sensor_offset_mm=40, run_id=f"{d}{i}")
         for d in ("ccw", "cw")
         for i in range(5)
     ]
@@ -115,8 +115,8 @@ def test_eq3_is_half_the_wheel_travel_difference_over_the_turn_to_the_last_tick(
     est = seed_run_estimate(run)
     span = run.turn_span
     assert (span.left, span.right) == (2830, 3800)
-    d_l = K.wheel_travel(span.left, est.wheel_radius_left_mm, run.counts_per_rev)
-    d_r = K.wheel_travel(span.right, est.wheel_radius_right_mm, run.counts_per_rev)
+    d_l = kinematics.wheel_travel(span.left, est.wheel_radius_left_mm, run.counts_per_rev)
+    d_r = kinematics.wheel_travel(span.right, est.wheel_radius_right_mm, run.counts_per_rev)
     assert est.half_wheelbase_mm == pytest.approx(abs(d_r - d_l) / (2 * math.pi), rel=1e-12)
     # eq. 2 on the first straight only
     r_l = run.counts_per_rev * 500.0 / (2 * math.pi * 1780)

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from odocal.coordinator.estimation import statistics as ST
-from odocal.coordinator.estimation import synthetic as S
+from odocal.coordinator.estimation import statistics, synthetic
 from odocal.coordinator.estimation.joint import joint_estimate
 from odocal.coordinator.estimation.records import default_nominal
 from odocal.coordinator.estimation.seed import seed_estimate
@@ -19,7 +18,7 @@ def test_before_after_linear_error_as_the_seed_reports_it():
     rng = np.random.default_rng(0)
     before = -7.7 + rng.normal(0, 1.2, 10)  # undershoot with datasheet radii
     after = rng.normal(0, 1.2, 10)
-    paired, welch = ST.linear_error_tests(before, after)
+    paired, welch = statistics.linear_error_tests(before, after)
     ref = stats.ttest_rel(np.abs(before), np.abs(after), alternative="greater")
     assert paired.p_value == pytest.approx(ref.pvalue) and paired.statistic == pytest.approx(
         ref.statistic
@@ -32,22 +31,26 @@ def test_before_after_linear_error_as_the_seed_reports_it():
     for r in (paired, welch):
         assert r.assumption.endswith(".") and len(r.assumption) > 30
     # no change: not significant; unequal lengths: Welch only
-    same = ST.linear_error_tests(rng.normal(0, 1, 10), rng.normal(0, 1, 10))
+    same = statistics.linear_error_tests(rng.normal(0, 1, 10), rng.normal(0, 1, 10))
     assert all(r.p_value > 0.01 for r in same)
-    assert len(ST.linear_error_tests(before, after[:7])) == 1
+    assert len(statistics.linear_error_tests(before, after[:7])) == 1
 
 
 def test_umbmark_before_after_uses_orientation_and_euclidean_errors():
     rng = np.random.default_rng(1)
     truth, nom = (16.2, 16.3, 42.95), default_nominal()
     calibrated = nom.with_dimensions(*truth, version=1, provenance=nom.provenance)
-    before = [S.umbmark_run(rng, truth, d, nominal=nom) for d in ("cw", "ccw") for _ in range(5)]
-    after = [
-        S.umbmark_run(rng, truth, d, nominal=calibrated) for d in ("cw", "ccw") for _ in range(5)
+    before = [
+        synthetic.umbmark_run(rng, truth, d, nominal=nom) for d in ("cw", "ccw") for _ in range(5)
     ]
-    th, eu = ST.umbmark_errors(before)
+    after = [
+        synthetic.umbmark_run(rng, truth, d, nominal=calibrated)
+        for d in ("cw", "ccw")
+        for _ in range(5)
+    ]
+    th, eu = statistics.umbmark_errors(before)
     assert eu[0] == pytest.approx(math.hypot(before[0].x_mm, before[0].y_mm))
-    res = ST.umbmark_tests(before, after)
+    res = statistics.umbmark_tests(before, after)
     assert [r.name.split(" before")[0] for r in res] == [
         "|orientation error|",
         "|orientation error|",
@@ -63,22 +66,22 @@ def test_cw_ccw_clustering_separates_unequal_radii_and_not_a_calibrated_robot():
 
     def cluster(nominal):
         runs = {
-            d: [S.umbmark_run(rng, truth, d, nominal=nominal) for _ in range(5)]
+            d: [synthetic.umbmark_run(rng, truth, d, nominal=nominal) for _ in range(5)]
             for d in ("cw", "ccw")
         }
         return [np.array([[r.x_mm, r.y_mm] for r in runs[d]]) for d in ("cw", "ccw")]
 
-    ht, wx, wy = ST.cw_ccw_clustering(*cluster(nom))
+    ht, wx, wy = statistics.cw_ccw_clustering(*cluster(nom))
     assert ht.p_value < 1e-4 and ht.df == (2.0, 7.0) and ht.effect_size > 3
     assert wx.p_value >= wx.detail["p_raw"]  # Holm-adjusted
     cal = nom.with_dimensions(*truth, version=1, provenance=nom.provenance)
-    assert ST.cw_ccw_clustering(*cluster(cal))[0].p_value > 0.01
+    assert statistics.cw_ccw_clustering(*cluster(cal))[0].p_value > 0.01
 
 
 def test_hotelling_in_one_dimension_is_the_pooled_t_test_squared():
     rng = np.random.default_rng(3)
     a, b = rng.normal(0, 1, 7), rng.normal(0.8, 1, 9)
-    ht = ST.hotelling_t2(a[:, None], b[:, None], name="h")
+    ht = statistics.hotelling_t2(a[:, None], b[:, None], name="h")
     t = stats.ttest_ind(a, b, equal_var=True)
     assert ht.statistic == pytest.approx(t.statistic**2) and ht.p_value == pytest.approx(t.pvalue)
 
@@ -86,15 +89,15 @@ def test_hotelling_in_one_dimension_is_the_pooled_t_test_squared():
 def test_welch_anova_of_two_groups_is_welchs_t_test():
     rng = np.random.default_rng(4)
     a, b = rng.normal(0, 1, 8), rng.normal(1, 3, 12)
-    w = ST.welch_anova([a, b], name="w")
+    w = statistics.welch_anova([a, b], name="w")
     t = stats.ttest_ind(a, b, equal_var=False)
     assert w.statistic == pytest.approx(t.statistic**2) and w.p_value == pytest.approx(t.pvalue)
-    assert np.isnan(ST.welch_anova([a, np.ones(4)], name="w").p_value)
+    assert np.isnan(statistics.welch_anova([a, np.ones(4)], name="w").p_value)
 
 
 def test_holm():
-    np.testing.assert_allclose(ST.holm([0.01, 0.04, 0.03, 0.2]), [0.04, 0.09, 0.09, 0.2])
-    np.testing.assert_allclose(ST.holm([0.5, 0.9]), [1.0, 1.0])
+    np.testing.assert_allclose(statistics.holm([0.01, 0.04, 0.03, 0.2]), [0.04, 0.09, 0.09, 0.2])
+    np.testing.assert_allclose(statistics.holm([0.5, 0.9]), [1.0, 1.0])
 
 
 def test_between_robot_tests_hold_their_size_under_the_null():
@@ -103,7 +106,7 @@ def test_between_robot_tests_hold_their_size_under_the_null():
     n_sim = 400
     for _ in range(n_sim):
         samples = {k: rng.normal(16.25, 0.03, 10) for k in "ABC"}
-        c = ST.compare_robots(samples, parameter="wheel_radius_left_mm")
+        c = statistics.compare_robots(samples, parameter="wheel_radius_left_mm")
         rej += [
             c.anova.p_value < 0.05,
             c.welch_anova.p_value < 0.05,
@@ -120,7 +123,7 @@ def test_between_robot_tests_find_a_real_difference():
         "B": rng.normal(42.8, 0.1, 10),
         "C": rng.normal(43.2, 0.1, 10),
     }
-    c = ST.compare_robots(samples, parameter="half_wheelbase_mm")
+    c = statistics.compare_robots(samples, parameter="half_wheelbase_mm")
     assert c.anova.p_value < 1e-5 and c.welch_anova.p_value < 1e-5
     by_pair = {p.name.split(": ")[1].split(",")[0]: p.p_value for p in c.pairwise}
     assert by_pair["A vs C"] < 1e-4 and by_pair["B vs C"] < 1e-4 and by_pair["A vs B"] > 0.05
@@ -128,11 +131,11 @@ def test_between_robot_tests_find_a_real_difference():
 
 
 def test_robust_z_and_the_mad_zero_fallback():
-    z = ST.robust_z([1.0, 2.0, 3.0, 4.0, 100.0])
+    z = statistics.robust_z([1.0, 2.0, 3.0, 4.0, 100.0])
     assert z[2] == 0 and z[4] == pytest.approx(0.6745 * 97 / 1.0)
-    z0 = ST.robust_z([5.0, 5.0, 5.0, 5.0, 6.0])  # MAD = 0: MeanAD fallback
+    z0 = statistics.robust_z([5.0, 5.0, 5.0, 5.0, 6.0])  # MAD = 0: MeanAD fallback
     assert z0[4] == pytest.approx(1.0 / (1.253314 * 0.2)) and z0[0] == 0
-    np.testing.assert_array_equal(ST.robust_z([2.0, 2.0, 2.0]), 0.0)
+    np.testing.assert_array_equal(statistics.robust_z([2.0, 2.0, 2.0]), 0.0)
 
 
 def _fleet(rng, n=12):
@@ -153,14 +156,14 @@ def _fleet(rng, n=12):
 def _fleet_estimates(rng, estimator):
     est = {}
     for rid, truth in _fleet(rng).items():
-        camp = S.campaign(rng, truth)
+        camp = synthetic.campaign(rng, truth)
         e = joint_estimate(camp) if estimator == "joint" else seed_estimate(camp.circuits).estimate
         est[rid] = e.values
     return est
 
 
 def _flagged(est):
-    return {(f.robot, f.parameter) for f in ST.fleet_outliers(est) if f.flagged}
+    return {(f.robot, f.parameter) for f in statistics.fleet_outliers(est) if f.flagged}
 
 
 def test_table_one_robots_are_flagged_as_fleet_outliers():
@@ -169,7 +172,7 @@ def test_table_one_robots_are_flagged_as_fleet_outliers():
     assert ("tyre", "wheel_radius_left_mm") in flagged
     assert ("lever", "half_wheelbase_mm") in flagged
     assert not any(r.startswith("r") and p.startswith("wheel_radius") for r, p in flagged)
-    fd = ST.fleet_median(est)
+    fd = statistics.fleet_median(est)
     assert {"tyre", "lever"} <= set(fd.excluded)
     assert fd.wheel_radius_mm == pytest.approx(16.25, abs=0.05)
     assert fd.half_wheelbase_mm == pytest.approx(42.87, abs=0.15)
@@ -198,12 +201,14 @@ def test_detection_rates_over_many_fleets():
 
 def test_compare_estimates_uses_the_reported_uncertainty():
     rng = np.random.default_rng(8)
-    a = joint_estimate(S.campaign(rng, (16.2, 16.3, 42.9)))
-    b = joint_estimate(S.campaign(rng, (16.2, 16.3, 42.9)))
-    c = joint_estimate(S.campaign(rng, (16.2, 16.3, 43.3)))
+    a = joint_estimate(synthetic.campaign(rng, (16.2, 16.3, 42.9)))
+    b = joint_estimate(synthetic.campaign(rng, (16.2, 16.3, 42.9)))
+    c = joint_estimate(synthetic.campaign(rng, (16.2, 16.3, 43.3)))
     res = {
         r.name.split(": ")[1].split(",")[0]: r
-        for r in ST.compare_estimates({"a": a, "b": b, "c": c}, parameter="half_wheelbase_mm")
+        for r in statistics.compare_estimates(
+            {"a": a, "b": b, "c": c}, parameter="half_wheelbase_mm"
+        )
     }
     assert res["a vs c"].p_value < 1e-4 and res["a vs b"].p_value > 0.01
     assert res["a vs c"].detail["difference_mm"] == pytest.approx(a.values[2] - c.values[2])

@@ -38,6 +38,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from odocal.coordinator.estimation import synthetic
+from odocal.coordinator.estimation.borenstein import (
+    borenstein_correction,
+    mean_radius_factor_from_linear,
+)
 from odocal.coordinator.estimation.joint import JointProblem, joint_estimate
 from odocal.coordinator.estimation.records import (
     CampaignDesign,
@@ -47,10 +51,6 @@ from odocal.coordinator.estimation.records import (
     default_nominal,
 )
 from odocal.coordinator.estimation.seed import seed_estimate
-from odocal.coordinator.estimation.umbmark import (
-    borenstein_correction,
-    mean_radius_factor_from_linear,
-)
 from odocal.schemas.params import RobotParams
 
 FloatArray = NDArray[np.float64]

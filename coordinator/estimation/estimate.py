@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation import borenstein
 from odocal.coordinator.estimation.joint import joint_estimate
 from odocal.coordinator.estimation.records import (
     PARAM_NAMES,
@@ -51,9 +51,9 @@ def estimate_all(
     if dirs == {"cw", "ccw"} and len(campaign.umbmarks) >= 4:
         kw = {}
         if campaign.linears:
-            m, se = umbmark.mean_radius_factor_from_linear(campaign.linears)
+            m, se = borenstein.mean_radius_factor_from_linear(campaign.linears)
             kw = {"mean_radius_factor": m, "mean_radius_factor_se": se}
-        out["umbmark"] = umbmark.borenstein_correction(list(campaign.umbmarks), **kw).estimate
+        out["umbmark"] = borenstein.borenstein_correction(list(campaign.umbmarks), **kw).estimate
     if campaign.circuits or campaign.linears:
         out["joint"] = joint_estimate(campaign, noise=noise)
     return {k: with_scale_uncertainty(e, scale_sd) for k, e in out.items()}

@@ -71,6 +71,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, stats
 
 from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation.numerics import central_jacobian, relative_steps
 from odocal.coordinator.estimation.records import (
     DimensionEstimate,
     NoiseModel,
@@ -290,11 +291,9 @@ class JointProblem:
         return self.batch(p)[0]
 
     def jacobian(self, p: ArrayLike, h: float = 1e-5) -> FloatArray:
-        pp = np.asarray(p, dtype=float)
-        steps = h * np.maximum(1.0, np.abs(pp))
-        pts = np.concatenate([pp + np.diag(steps), pp - np.diag(steps)])
-        r = self.batch(pts)
-        return ((r[:3] - r[3:]) / (2 * steps[:, None])).T
+        """(N, 3) Jacobian of :meth:`residuals` by central differences (relative steps h),
+        the six perturbed points in one :meth:`batch` call."""
+        return central_jacobian(self.batch, p, relative_steps(p, h), batched=True)
 
     def fisher(self, p: ArrayLike) -> FloatArray:
         """Jᵀ J of the whitened residuals with the weights at p (the information matrix)."""
