@@ -351,8 +351,52 @@ def joint_estimate(
     noise = noise or NoiseModel()
     prob = JointProblem(campaign, noise)
     p = np.asarray(initial, dtype=float) if initial is not None else _initial(campaign, noise)
+    p, nfev = _iterated_gls(prob, p, regroup=scale == "groups", iterations=iterations)
+    cov, dof, info = _uncertainty(prob, p, "auto" if scale == "groups" else scale)
+    runs = (*campaign.circuits, *campaign.linears, *campaign.umbmarks)
+    return make_estimate(
+        "joint",
+        p,
+        cov,
+        len(runs),
+        dof=dof,
+        info={**info, "nfev": float(nfev), **_block_info(prob, p)},
+        run_ids=tuple(x.run_id for x in runs),
+    )
+
+
+def _uncertainty(
+    prob: JointProblem, p: FloatArray, mode: str
+) -> tuple[FloatArray, float, dict[str, float]]:
+    """Covariance :math:`(J_w^T J_w)^{-1}` at the optimum times the factor of ``mode``, the
+    intervals' degrees of freedom (ν when scaled, else inf), and the fit's χ² statistics."""
+    prob.weights_at(p)
+    r = prob.residuals(p)
+    j = prob.jacobian(p)
+    chi2, dof = float(r @ r), r.size - 3
+    red = chi2 / dof if dof > 0 else math.nan
+    factor = _covariance_factor(mode, red, dof)
+    info = {
+        "chi2": chi2,
+        "dof": float(dof),
+        "reduced_chi2": red,
+        "fit_p_value": float(stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan,
+        "cov_scale": factor,
+    }
+    dof_ci = float(dof) if factor != 1.0 else math.inf
+    return np.linalg.inv(j.T @ j) * factor, dof_ci, info
+
+
+def _iterated_gls(
+    prob: JointProblem, p: FloatArray, *, regroup: bool, iterations: int
+) -> tuple[FloatArray, int]:
+    """Solve, re-evaluate the block covariances at the solution, solve again (``iterations``
+    solves); with ``regroup`` one more solve, each before the last followed by multiplying
+    every block's variance factor by max(1, χ²_g / (n_g (1 − 3/N))), the block's reduced χ²
+    with its share of the 3 fitted parameters. Returns the solution and the function
+    evaluations spent."""
     nfev = 0
-    n_solves = max(1, iterations) + (1 if scale == "groups" and len(prob.blocks) > 1 else 0)
+    n_solves = max(1, iterations) + (1 if regroup and len(prob.blocks) > 1 else 0)
     for k in range(n_solves):
         prob.weights_at(p)
         sol = optimize.least_squares(
@@ -366,44 +410,29 @@ def joint_estimate(
             method="lm",
         )
         p, nfev = sol.x, nfev + sol.nfev
-        if scale == "groups" and k < n_solves - 1:
+        if regroup and k < n_solves - 1:
             prob.weights_at(p)
             n_all = sum(n for _, n in prob.block_chi2(p))
             prob.block_scale = prob.block_scale * np.array(
                 [max(1.0, c / (n * (1 - 3 / n_all))) for c, n in prob.block_chi2(p)]
             )
-    prob.weights_at(p)
-    r = prob.residuals(p)
-    j = prob.jacobian(p)
-    cov = np.linalg.inv(j.T @ j)
-    chi2, dof = float(r @ r), r.size - 3
-    red = chi2 / dof if dof > 0 else math.nan
-    mode = "auto" if scale == "groups" else scale
-    factor = {"model": 1.0, "chi2": red, "auto": max(1.0, red)}[mode] if dof > 0 else 1.0
-    blocks = {
-        f"chi2_{b.name}": c for b, (c, _) in zip(prob.blocks, prob.block_chi2(p), strict=True)
-    }
-    blocks |= {
-        f"n_{b.name}": float(n) for b, (_, n) in zip(prob.blocks, prob.block_chi2(p), strict=True)
-    }
-    blocks |= {
-        f"scale_{b.name}": float(f) for b, f in zip(prob.blocks, prob.block_scale, strict=True)
-    }
-    runs = (*campaign.circuits, *campaign.linears, *campaign.umbmarks)
-    return make_estimate(
-        "joint",
-        p,
-        cov * factor,
-        len(runs),
-        dof=float(dof) if factor != 1.0 else math.inf,
-        info={
-            "chi2": chi2,
-            "dof": float(dof),
-            "reduced_chi2": red,
-            "fit_p_value": float(stats.chi2.sf(chi2, dof)) if dof > 0 else math.nan,
-            "cov_scale": factor,
-            "nfev": float(nfev),
-            **blocks,
-        },
-        run_ids=tuple(x.run_id for x in runs),
+    return p, nfev
+
+
+def _covariance_factor(mode: str, reduced_chi2: float, dof: int) -> float:
+    """The covariance's scale: 1 (``model``), χ²/ν (``chi2``) or max(1, χ²/ν) (``auto``);
+    1 without degrees of freedom."""
+    if dof <= 0:
+        return 1.0
+    return {"model": 1.0, "chi2": reduced_chi2, "auto": max(1.0, reduced_chi2)}[mode]
+
+
+def _block_info(prob: JointProblem, p: FloatArray) -> dict[str, float]:
+    """``chi2_<type>``, ``n_<type>`` and ``scale_<type>`` of every data type at p."""
+    chi2 = prob.block_chi2(p)
+    names = [b.name for b in prob.blocks]
+    return (
+        {f"chi2_{name}": c for name, (c, _) in zip(names, chi2, strict=True)}
+        | {f"n_{name}": float(n) for name, (_, n) in zip(names, chi2, strict=True)}
+        | {f"scale_{name}": float(f) for name, f in zip(names, prob.block_scale, strict=True)}
     )
