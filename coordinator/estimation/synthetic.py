@@ -26,7 +26,7 @@ Circuit run (ticks :math:`T_0..T_3`, see :mod:`odocal.coordinator.estimation.rec
     (≈ 488 / 510 mm). The path lengths of T1→T2 and T2→T3 are plausible, not exact: the
     estimators use neither. Wheels: :math:`d_{l,r} = s \mp L\Delta\theta`, plus slip
     :math:`N(0, q\,|d|)`; cumulative counts :math:`c = u + \sum C d/(2\pi R)` from a uniform
-    phase u, floored at every tick. ``sensor_offset_mm=0`` gives the old, idealised split
+    phase u, floored at every tick. ``sensor_offset_mm=0`` gives the idealised split
     (0, α, 0).
 Linear run
     One line-followed straight of ``strip_mm`` between two ticks, the same way; the record

@@ -168,7 +168,7 @@ def results_document(
     )
 
 
-def json_clean(obj):
+def json_clean(obj: object) -> object:
     """NaN and infinities become ``null`` (strict JSON), recursively."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
