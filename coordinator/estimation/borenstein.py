@@ -196,7 +196,7 @@ class _SquareCorrection:
 
     def predicted(self, f: FloatArray) -> FloatArray:
         """Canonical centroids the exact forward model predicts for factor offsets f."""
-        dims = dims_from_factors(self.nominal, 1.0 + f[0], 1.0 + f[1], self.m)
+        dims = self.dimensions(f)
         return np.concatenate(
             [canonical(end_pose_error(dims, d), d.direction) for d in self.designs]
         )
@@ -208,7 +208,7 @@ class _SquareCorrection:
         return np.array([e_d - 1.0, e_b - 1.0])
 
     def solve_first_order(self, c: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """f and ∂f/∂c (2 × 6) of the first-order formulas."""
+        """f and ∂f/∂c (2 × 6) of the first-order formulas (steps 1 µm and 1 µrad)."""
         return self.first_order(c), central_jacobian(self.first_order, c, [1e-3, 1e-3, 1e-6] * 2)
 
     def solve_refined(self, c: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -222,7 +222,7 @@ class _SquareCorrection:
             xtol=1e-12,
             ftol=1e-12,
         )
-        jac = central_jacobian(lambda f: self.predicted(f)[comp], sol.x, 1e-6)
+        jac = central_jacobian(lambda f: self.predicted(f)[comp], sol.x, 1e-6)  # ∂c/∂f
         dfdc = np.zeros((2, 6))
         dfdc[:, comp] = np.linalg.pinv(jac)
         return sol.x, dfdc
