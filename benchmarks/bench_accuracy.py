@@ -8,10 +8,11 @@ drives one run on every robot at once through its serial port (telemetry off), a
 frames are assembled into a bus ``RunResult`` by the agent's own
 :class:`~odocal.agent.assembly.RunAssembly`. The UMBmark end poses are the simulated operator's
 measurements (ruler and angle-gauge noise). From there it is the coordinator's code path:
-:class:`~odocal.coordinator.results.document.StoredRun` records → :func:`analysis.build_campaign`
-(baseline + calibration) → :func:`analysis.estimate_all` (``seed``, ``umbmark`` with the mean
-radius from the linear tests, ``joint``; track-scale uncertainty as configured) → the joint
-estimate quantised and written with ``ParamsSet`` → post-calibration runs →
+:class:`~odocal.coordinator.estimation.inputs.StoredRun` records →
+:func:`~odocal.coordinator.estimation.inputs.robot_runs` (baseline + calibration) →
+:func:`analysis.estimate_all` (``seed``, ``umbmark`` with the mean radius from the linear tests,
+``joint``; track-scale uncertainty as configured) → the joint estimate quantised and written with
+``ParamsSet`` → post-calibration runs →
 :func:`analysis.phase_summary` for the before/after statistics.
 
 Figure 4 (per estimator and parameter): RMS error against the truth, in µm, beside the

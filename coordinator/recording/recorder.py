@@ -370,12 +370,16 @@ class FleetRecorder:
         )
         if payload is None:
             return
+        self._log_at_end(payload, run_seq)
+        self._buffer_series(robot, payload.samples)
+
+    def _log_at_end(self, payload, run_seq: int) -> None:
+        """A run's strips and markers, at its end on both timelines."""
         rec, strict = self._rec, self._strict or None
         rec.set_time(TIMELINE, duration=payload.t_end)
         rec.set_time(RUN_TIMELINE, sequence=run_seq)
         for path, archetypes in payload.at_end:
             rec.log(path, *archetypes, strict=strict)
-        self._buffer_series(robot, payload.samples)
 
     def _next_run(self, run_id: int | str, track: str) -> tuple[int, np.ndarray | None]:
         """The run's sequence number on the ``run`` timeline and its track's placement."""
