@@ -42,8 +42,9 @@ or try a simulated fleet:
 
 
 def config_from_args(args) -> CampaignConfig:
-    from odocal.coordinator.campaign.plan import parse_tracks
+    from odocal.coordinator.campaign.plan import parse_fleet_spread, parse_tracks
 
+    spread = parse_fleet_spread(args.fleet_spread or "")
     return CampaignConfig(
         linear_runs=args.linear_runs,
         umbmark_runs_per_direction=args.umbmark_runs,
@@ -58,6 +59,8 @@ def config_from_args(args) -> CampaignConfig:
         post_calibration=not args.no_post,
         track_scale=args.track_scale,
         track_scale_sd=args.track_scale_sd,
+        fleet_spread_radius_mm=spread[0],
+        fleet_spread_half_wheelbase_mm=spread[1],
     )
 
 

@@ -87,6 +87,12 @@ def _run_fleet_parser(sub) -> None:
         "(default %(default)s)",
     )
     c.add_argument(
+        "--fleet-spread",
+        metavar="radius=MM,half_wheelbase=MM",
+        help="between-robot manufacturing spread (1 sd) the fleet outlier rule assumes "
+        "(default radius=0.06,half_wheelbase=0.15; measured from the data from 15 robots)",
+    )
+    c.add_argument(
         "--no-button", action="store_true", help="real robots start on Enter, not on button A"
     )
     c.add_argument(

@@ -20,8 +20,8 @@ polls the store with deadlines (never sleeps to synchronise), and kills every ch
   version (or, with none approved, from the set its baseline ran on); plus every completed
   post-calibration run that ran on another set than the approved one. Must be 0.
 
-The fault cases themselves (:data:`CASES`) are shared by ``tests/test_faults.py`` (which asserts)
-and ``benchmarks/faults_table.py`` (which tabulates).
+The fault cases themselves (:data:`CASES`) are shared by ``tests/integration/test_faults.py``
+(which asserts) and ``benchmarks/faults_table.py`` (which tabulates).
 """
 
 from __future__ import annotations

@@ -231,7 +231,7 @@ def test_a_module_alias_means_one_module_everywhere() -> None:
     meaning: dict[str, set[str]] = {}
     files = [
         *PARSED,
-        *[(p, ast.parse(p.read_text())) for p in sorted((ROOT / "tests").glob("*.py"))],
+        *[(p, ast.parse(p.read_text())) for p in sorted((ROOT / "tests").rglob("*.py"))],
     ]
     for _path, tree in files:
         for node in ast.walk(tree):

@@ -49,6 +49,9 @@ class CampaignConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     post_calibration: bool = True
     track_scale: float = 1.0  # printed length / nominal length, as measured (1.0: trust the print)
     track_scale_sd: float = 0.001  # relative uncertainty of that scale (a good office printer)
+    # the between-robot manufacturing spread (1 sd, mm) the fleet outlier rule assumes
+    fleet_spread_radius_mm: float = 0.06
+    fleet_spread_half_wheelbase_mm: float = 0.15
 
 
 @dataclass(frozen=True)
@@ -130,3 +133,26 @@ def parse_tracks(text: str) -> dict[str, int]:
             raise ValueError(f"--tracks: {part!r}: count must be at least 1")
         out[kind] = n
     return out
+
+
+def parse_fleet_spread(text: str) -> tuple[float, float]:
+    """``"radius=0.06,half_wheelbase=0.15"`` → (0.06, 0.15); a key left out keeps its default."""
+    default = CampaignConfig()
+    values = {
+        "radius": default.fleet_spread_radius_mm,
+        "half_wheelbase": default.fleet_spread_half_wheelbase_mm,
+    }
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        key, sep, value = (t.strip() for t in part.partition("="))
+        if not sep or key not in values:
+            raise ValueError(f"--fleet-spread: expected radius=MM,half_wheelbase=MM, got {part!r}")
+        try:
+            mm = float(value)
+        except ValueError:
+            raise ValueError(
+                f"--fleet-spread: {key.strip()} must be a number, got {value!r}"
+            ) from None
+        if not 0.0 < mm <= 5.0:
+            raise ValueError(f"--fleet-spread: {key} must be in (0, 5] mm, got {mm}")
+        values[key] = mm
+    return values["radius"], values["half_wheelbase"]

@@ -18,6 +18,7 @@ import numpy as np
 import rerun as rr
 
 from odocal.coordinator.recording.blueprint import PHASES, Entities
+from odocal.coordinator.results.fleet_text import fleet_markdown
 
 PARAMS = ("wheel_radius_left_mm", "wheel_radius_right_mm", "half_wheelbase_mm")
 SHORT = {"wheel_radius_left_mm": "R_l", "wheel_radius_right_mm": "R_r", "half_wheelbase_mm": "L"}
@@ -196,27 +197,7 @@ def _statistics(results: Mapping[str, Any]) -> str:
 
 
 def _outliers(results: Mapping[str, Any]) -> str:
-    fleet = _fleet_stats(results)
-    out = ["## Fleet", ""]
-    med = fleet.get("median") or {}
-    values = {k: v for k, v in med.items() if k in SHORT}
-    if values:
-        n = f" of {med['n_robots']} robots" if "n_robots" in med else ""
-        out += [f"Fleet median{n} (recommended defaults):", ""]
-        out += [f"- {SHORT[k]}: {_f(float(v))} mm" for k, v in values.items()]
-        if med.get("excluded"):
-            out += ["", "Excluded from the median: " + ", ".join(map(str, med["excluded"]))]
-    rows = [
-        [o.get("robot"), o.get("parameter"), _f(o.get("robust_z"), 1)]
-        for o in fleet.get("outliers") or []
-    ]
-    out += [
-        "",
-        "### Outliers (robust z)",
-        "",
-        _table(["robot", "parameter", "robust z"], rows) if rows else "none",
-    ]
-    return "\n".join(out)
+    return "\n".join(["## Fleet", "", *fleet_markdown(_fleet_stats(results))])
 
 
 def _fleet_stats(results: Mapping[str, Any]) -> Mapping[str, Any]:

@@ -16,6 +16,7 @@ import msgspec
 import numpy as np
 
 from odocal.coordinator.estimation import statistics, umbmark
+from odocal.coordinator.estimation.fleet import FleetPrior, RobotDimensions, assess_fleet
 from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
 from odocal.coordinator.estimation.records import PARAM_NAMES, DimensionEstimate, RobotRuns
 from odocal.schemas.params import RobotParams
@@ -79,40 +80,57 @@ def robot_tests(base: RobotRuns, post: RobotRuns, base_phase: dict, post_phase: 
 
 
 def fleet_section(
-    applied: Mapping[str, Sequence[float]], per_run: Mapping[str, Mapping[str, Sequence[float]]]
+    applied: Mapping[str, RobotDimensions],
+    per_run: Mapping[str, Mapping[str, Sequence[float]]],
+    prior: FleetPrior | None = None,
 ) -> dict:
-    """Fleet medians, outliers and between-robot tests (per-run seed values per dimension)."""
-    out: dict = {"median": {}, "outliers": [], "tests": {}}
-    if not applied:
-        return out
-    med = statistics.fleet_median(applied)
-    out["median"] = {
-        "wheel_radius_mm": med.wheel_radius_mm,
-        "wheel_radius_left_mm": med.wheel_radius_left_mm,
-        "wheel_radius_right_mm": med.wheel_radius_right_mm,
-        "half_wheelbase_mm": med.half_wheelbase_mm,
-        "n_robots": med.n_robots,
-        "excluded": list(med.excluded),
-    }
-    if len(applied) >= 3:
+    """Fleet defaults, spread and outliers (:mod:`~odocal.coordinator.estimation.fleet`) of the
+    applied estimates, and the between-robot tests on the per-run seed values."""
+    out: dict = {"defaults": [], "spread": [], "outliers": [], "outlier_rule": {}, "tests": {}}
+    if applied:
+        a = assess_fleet(applied, prior)
+        out["defaults"] = [msgspec.to_builtins(d) for d in a.defaults]
+        out["spread"] = [msgspec.to_builtins(s) for s in a.spread]
         out["outliers"] = [
-            {"robot": f.robot, "parameter": f.parameter, "value": f.value, "robust_z": f.robust_z}
-            for f in statistics.fleet_outliers(applied)
-            if f.flagged
+            {k: v for k, v in msgspec.to_builtins(o).items() if k != "flagged"} for o in a.outliers
         ]
-    groups = {rid: v for rid, v in per_run.items() if all(len(v[p]) >= 2 for p in PARAM_NAMES)}
-    if len(groups) >= 2:
-        for p in PARAM_NAMES:
-            comp = statistics.compare_robots(
-                {rid: v[p] for rid, v in groups.items()}, parameter=p, pairwise=len(groups) <= 10
-            )
-            out["tests"][f"{p}_anova"] = _test_dict(comp.anova)
-            out["tests"][f"{p}_welch_anova"] = _test_dict(comp.welch_anova)
-            if comp.pairwise:
-                out["tests"][f"{p}_pairs_min_p"] = _test_dict(
-                    min(comp.pairwise, key=lambda t: t.p_value)
-                )
+        out["outlier_rule"] = {
+            "judged": a.judged,
+            "n_robots": a.n_robots,
+            "z_critical": a.z_critical,
+            "family_alpha": a.family_alpha,
+            "note": a.note,
+        }
+    out["tests"] = _between_robot_tests(per_run)
     return out
+
+
+def _between_robot_tests(per_run: Mapping[str, Mapping[str, Sequence[float]]]) -> dict:
+    tests: dict = {}
+    groups = {rid: v for rid, v in per_run.items() if all(len(v[p]) >= 2 for p in PARAM_NAMES)}
+    if len(groups) < 2:
+        return tests
+    for p in PARAM_NAMES:
+        comp = statistics.compare_robots(
+            {rid: v[p] for rid, v in groups.items()}, parameter=p, pairwise=len(groups) <= 10
+        )
+        tests[f"{p}_anova"] = _test_dict(comp.anova)
+        tests[f"{p}_welch_anova"] = _test_dict(comp.welch_anova)
+        if comp.pairwise:
+            tests[f"{p}_pairs_min_p"] = _test_dict(min(comp.pairwise, key=lambda t: t.p_value))
+    return tests
+
+
+def applied_dimensions(params: RobotParams, estimate: Mapping) -> RobotDimensions:
+    """The applied set's dimensions with their *statistical* standard errors: the applied
+    estimate's ``info.se_statistical_*`` (the se without the print-scale term), else its ``se``.
+    """
+    se = []
+    for name in PARAM_NAMES:
+        info = estimate.get("info") or {}
+        stat = info.get(f"se_statistical_{name}")
+        se.append(float(stat) if stat is not None else float(estimate[name]["se"]))
+    return RobotDimensions(values=params.dimensions(), se=tuple(se))
 
 
 def params_dims(p: RobotParams | None) -> dict | None:

@@ -1,11 +1,21 @@
-"""``results.json``'s content from what the store holds (the end of a run, ``report CAMPAIGN``)."""
+"""``results.json``'s content from what the store holds (the end of a run, ``report CAMPAIGN``).
+
+One robot's data that cannot be analysed (a malformed stored result, an estimator error) makes
+that robot's entry say so (``status: failed``, ``reason: analysis error: …``); every other robot
+and the fleet section are still computed, so results.json and the report are always written.
+"""
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Mapping
+
+from odocal.coordinator.estimation.fleet import FleetPrior, RobotDimensions
 from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
 from odocal.coordinator.estimation.records import PARAM_NAMES
 from odocal.coordinator.estimation.seed import seed_estimate
 from odocal.coordinator.results.document import (
+    applied_dimensions,
     fleet_section,
     params_dims,
     phase_summary,
@@ -14,6 +24,8 @@ from odocal.coordinator.results.document import (
 )
 from odocal.coordinator.store import Store
 from odocal.schemas import bus
+
+log = logging.getLogger(__name__)
 
 
 def stored_runs(store: Store, cid: str, rid: str) -> list[StoredRun]:
@@ -25,38 +37,63 @@ def stored_runs(store: Store, cid: str, rid: str) -> list[StoredRun]:
     return out
 
 
-def campaign_results(store: Store, cid: str, fleet: str, arc_radius_mm: float = 150.0) -> dict:
-    """``results.json``'s content from what the store holds (also for ``report CAMPAIGN``)."""
-    robots: dict[str, dict] = {}
-    applied_dims: dict[str, tuple[float, float, float]] = {}
-    per_run: dict[str, dict[str, list[float]]] = {}
-    for row in store.robots(cid):
-        rid = row["robot_id"]
+def fleet_prior(config: Mapping) -> FleetPrior:
+    """The outlier rule's prior from a stored campaign configuration (defaults if absent)."""
+    default = FleetPrior()
+    return FleetPrior(
+        tau_radius_mm=float(config.get("fleet_spread_radius_mm", default.tau_radius_mm)),
+        tau_half_wheelbase_mm=float(
+            config.get("fleet_spread_half_wheelbase_mm", default.tau_half_wheelbase_mm)
+        ),
+    )
+
+
+class RobotEntry:
+    """One robot's part of results.json, and what the fleet section needs of it."""
+
+    def __init__(self, store: Store, cid: str, fleet: str, row: Mapping, arc_radius_mm: float):
+        self.rid = row["robot_id"]
+        self.applied: RobotDimensions | None = None
+        self.per_run: dict[str, list[float]] | None = None
+        try:
+            self.entry = self._build(store, cid, fleet, row, arc_radius_mm)
+        except Exception as exc:  # noqa: BLE001 - one robot's bad data must not stop the others
+            log.exception("robot %s: results cannot be computed", self.rid)
+            self.applied = self.per_run = None
+            self.entry = {
+                "status": "failed",
+                "reason": f"analysis error: {exc}",
+                "truth": row["truth"],
+                "runs": {"completed": len(store.runs(cid, self.rid, status="completed")),
+                         "failed": len(store.runs(cid, self.rid, status="failed"))},
+            }  # fmt: skip
+
+    def _build(self, store: Store, cid: str, fleet: str, row: Mapping, arc_radius_mm: float):
+        rid = self.rid
         runs = stored_runs(store, cid, rid)
         base_phase, base = phase_summary(runs, "baseline")
         post_phase, post = phase_summary(runs, "post")
+        estimates = store.estimates(cid, rid)
         hist = [p for p in store.params_history(fleet, rid) if p.campaign_id == cid]
         nominal = next((r.result.params for r in runs if r.phase == "baseline"), None)
         applied = None
         if hist and hist[-1].state == "in_force":
             p = hist[-1].params
-            applied = {
-                **params_dims(p),
-                "version": p.version,
-                "estimator": p.provenance.estimator,
-            }
-            applied_dims[rid] = p.dimensions()
+            name = p.provenance.estimator
+            applied = {**params_dims(p), "version": p.version, "estimator": name}
+            if name in estimates:
+                self.applied = applied_dimensions(p, estimates[name])
         cal = robot_runs(runs, ["calibration"], arc_radius_mm)
         if len(cal.circuits) >= 2:
-            seed = seed_estimate(cal.circuits)
-            per_run[rid] = {
-                n: [pr.dimensions()[k] for pr in seed.per_run] for k, n in enumerate(PARAM_NAMES)
+            per_run = seed_estimate(cal.circuits).per_run
+            self.per_run = {
+                n: [pr.dimensions()[k] for pr in per_run] for k, n in enumerate(PARAM_NAMES)
             }
-        robots[rid] = {
+        return {
             "status": row["status"],
             "reason": row["reason"],
             "nominal": params_dims(nominal),
-            "estimates": store.estimates(cid, rid),
+            "estimates": estimates,
             "applied": applied,
             "truth": row["truth"],
             "phases": {"baseline": base_phase, "calibrated": post_phase},
@@ -66,4 +103,15 @@ def campaign_results(store: Store, cid: str, fleet: str, arc_radius_mm: float = 
                 "failed": len(store.runs(cid, rid, status="failed")),
             },
         }
-    return results_document(cid, fleet, robots, fleet_section(applied_dims, per_run))
+
+
+def campaign_results(store: Store, cid: str, fleet: str, arc_radius_mm: float = 150.0) -> dict:
+    """``results.json``'s content from what the store holds (also for ``report CAMPAIGN``)."""
+    entries = [RobotEntry(store, cid, fleet, row, arc_radius_mm) for row in store.robots(cid)]
+    camp = store.campaign(cid) or {}
+    fleet_part = fleet_section(
+        {e.rid: e.applied for e in entries if e.applied is not None},
+        {e.rid: e.per_run for e in entries if e.per_run is not None},
+        fleet_prior(camp.get("config") or {}),
+    )
+    return results_document(cid, fleet, {e.rid: e.entry for e in entries}, fleet_part)

@@ -23,6 +23,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from odocal.coordinator.results.fleet_text import fleet_markdown  # noqa: E402
+
 PARAMS = ("wheel_radius_left_mm", "wheel_radius_right_mm", "half_wheelbase_mm")
 LABELS = {
     "wheel_radius_left_mm": "R_l (mm)",
@@ -279,20 +281,8 @@ def _statistics_section(robots: dict, fleet: dict) -> list[str]:
 
 
 def _fleet_section(fleet: dict) -> list[str]:
-    """The fleet median (recommended defaults) and the robust-z outliers."""
-    med = fleet.get("median") or {}
-    out = ["", "## Fleet", ""]
-    if med:
-        out += ["Recommended new defaults (fleet median of the applied estimates):", ""]
-        out += [f"- {LABELS.get(k, k)}: {_fmt(v)}" for k, v in sorted(med.items())]
-    outliers = fleet.get("outliers") or []
-    out += ["", "Outliers (robust z = 0.6745 (x − median)/MAD, |z| > 3.5):", ""]
-    out += [
-        f"- {o['robot']}: {o['parameter']} robust z = {_fmt(o['robust_z'], 1)}" for o in outliers
-    ]
-    if not outliers:
-        out.append("- none")
-    return out
+    """Recommended defaults, the between-robot spread and the outliers."""
+    return ["", "## Fleet", "", *fleet_markdown(fleet)]
 
 
 def write_report(results: dict, out_dir: str | Path) -> Path:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from odocal.coordinator.estimation.fleet import RobotDimensions
+from odocal.coordinator.results.document import fleet_section
 from odocal.coordinator.results.report import write_report
 
 
@@ -48,11 +50,17 @@ def _results(rng: np.random.Generator) -> dict:
         "schema": "odocal.CampaignResults/1",
         "campaign": "c-test",
         "robots": robots,
-        "fleet": {
-            "median": {"wheel_radius_left_mm": 16.21},
-            "outliers": [{"robot": "X", "parameter": "wheel_radius_left_mm", "robust_z": 9.1}],
-        },
+        "fleet": fleet_section(FLEET, {}),
     }
+
+
+SE = (0.004, 0.004, 0.025)
+FLEET = {
+    "X": RobotDimensions(values=(14.03, 16.23, 42.90), se=SE),  # a missing tyre
+    "Y": RobotDimensions(values=(16.22, 16.26, 42.80), se=SE),
+    "Z": RobotDimensions(values=(16.27, 16.24, 42.95), se=SE),
+    "W": RobotDimensions(values=(16.25, 16.21, 42.86), se=SE),
+}
 
 
 def test_report_and_figures(tmp_path):
@@ -61,7 +69,10 @@ def test_report_and_figures(tmp_path):
     for needle in (
         "campaign c-test",
         "| X | calibrated",
-        "robust z = 9.1",
+        "| R_l | 16.247 |",
+        "| X (z = -",
+        "- X: R_l = 14.030 mm (fleet median 16.235",
+        "### Between-robot spread",
         "paired t, one-tailed",
         "E_max,syst",
     ):

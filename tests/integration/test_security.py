@@ -44,7 +44,7 @@ pytestmark = pytest.mark.skipif(
     reason="openssl is missing: deploy/gen-certs.sh cannot generate the test certificates",
 )
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
 FLEET = "sec"
 KEYS = K.Keys(FLEET)

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from odocal.coordinator.estimation import synthetic
 from odocal.coordinator.estimation.fleet import (
     DATA_SPREAD_FROM,
     FleetPrior,
@@ -21,6 +22,8 @@ from odocal.coordinator.estimation.fleet import (
     calibrated_z,
     spread_used,
 )
+from odocal.coordinator.estimation.joint import joint_estimate
+from odocal.coordinator.estimation.seed import seed_estimate
 
 SE = (0.004, 0.004, 0.025)
 SEED_FLEET = {  # simswarm/scenarios/seed-fleet.toml's true dimensions
@@ -113,3 +116,65 @@ def test_normal_fleets_are_flagged_at_about_the_nominal_family_rate(n: int) -> N
     rate = flagged / reps
     assert rate < 0.05 + 3 * math.sqrt(0.05 * 0.95 / reps)  # 3 sd above the nominal 5 %
     assert rate > 0.005  # not a rule that never flags anything
+
+
+def _synthetic_fleet(rng, n=12):
+    """True dimensions drawn like the scenario's default tolerances + the seed's Table I."""
+    truths = {
+        f"r{i:02d}": (
+            16.25 + 0.06 * rng.standard_normal(),
+            16.25 + 0.06 * rng.standard_normal(),
+            42.87 + 0.15 * rng.standard_normal(),
+        )
+        for i in range(n)
+    }
+    truths["tyre"] = (14.03, 16.23, 42.39)
+    truths["lever"] = (16.17, 16.20, 43.56)
+    return truths
+
+
+def _fleet_estimates(rng, estimator):
+    """Each robot's joint (or seed) estimate from a synthetic campaign: values and se."""
+    est = {}
+    for rid, truth in _synthetic_fleet(rng).items():
+        camp = synthetic.campaign(rng, truth)
+        e = joint_estimate(camp) if estimator == "joint" else seed_estimate(camp.circuits).estimate
+        est[rid] = RobotDimensions(values=e.values, se=e.se)
+    return est
+
+
+def _flagged(est):
+    return {(v.robot, v.parameter) for v in assess_fleet(est).outliers}
+
+
+def test_table_one_robots_are_flagged_as_fleet_outliers():
+    est = _fleet_estimates(np.random.default_rng(7), "joint")
+    flagged = _flagged(est)
+    assert ("tyre", "wheel_radius_left_mm") in flagged
+    assert ("lever", "half_wheelbase_mm") in flagged
+    assert not any(r.startswith("r") and p.startswith("wheel_radius") for r, p in flagged)
+    defaults = {d.label: d for d in assess_fleet(est).defaults}
+    assert "tyre" in defaults["R_l"].excluded and "lever" in defaults["L"].excluded
+    assert defaults["R (mean of both wheels)"].value == pytest.approx(16.25, abs=0.05)
+    assert defaults["L"].value == pytest.approx(42.87, abs=0.15)
+
+
+def test_the_seed_estimator_flags_the_missing_tyre():
+    assert ("tyre", "wheel_radius_left_mm") in _flagged(
+        _fleet_estimates(np.random.default_rng(7), "seed")
+    )
+
+
+@pytest.mark.slow
+def test_detection_rates_over_many_fleets():
+    """A 4.6-σ wheelbase (fleet sd 0.15 mm) is flagged in most 14-robot fleets by the joint
+    estimator, less often by the seed's (its L is three times noisier); a missing tyre always."""
+    rates = {}
+    for name in ("joint", "seed"):
+        hits = np.zeros(2)
+        for k in range(60):
+            fl = _flagged(_fleet_estimates(np.random.default_rng(300 + k), name))
+            hits += [("tyre", "wheel_radius_left_mm") in fl, ("lever", "half_wheelbase_mm") in fl]
+        rates[name] = hits / 60
+    assert rates["joint"][0] == 1.0 and rates["seed"][0] == 1.0
+    assert rates["joint"][1] >= 0.85 and rates["joint"][1] >= rates["seed"][1]

@@ -7,7 +7,8 @@ was marked failed with a reason), and the parameters in force on every robot, re
 the bus, equal the store's latest approved version. Only the byte-loss case with the shortest
 campaign runs in the default suite; the rest are ``slow``:
 
-    ./dev test-slow -k faults          # or: python -m pytest -m slow tests/test_faults.py
+    ./dev test-slow -k faults          # or: python -m pytest -m slow
+    tests/integration/test_faults.py
 
 Two store-level cases (disk full, read-only file) are fast and run by default.
 ``python -m benchmarks.faults_table`` runs every case once and prints the README table.

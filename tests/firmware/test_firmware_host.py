@@ -33,7 +33,7 @@ from odocal.schemas import serial_protocol as sp
 from odocal.schemas import tracks as T
 from odocal.simswarm.ink import track_coverage
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "firmware"
 CORE_CLI = FIRMWARE / "build" / "host" / "core_cli"
 ARDUINO_CORE = Path("/usr/share/arduino/hardware/arduino/avr")

@@ -11,7 +11,6 @@ from scipy import stats
 from odocal.coordinator.estimation import statistics, synthetic
 from odocal.coordinator.estimation.joint import joint_estimate
 from odocal.coordinator.estimation.records import default_nominal
-from odocal.coordinator.estimation.seed import seed_estimate
 
 
 def test_before_after_linear_error_as_the_seed_reports_it():
@@ -128,75 +127,6 @@ def test_between_robot_tests_find_a_real_difference():
     by_pair = {p.name.split(": ")[1].split(",")[0]: p.p_value for p in c.pairwise}
     assert by_pair["A vs C"] < 1e-4 and by_pair["B vs C"] < 1e-4 and by_pair["A vs B"] > 0.05
     assert 0 < c.anova.effect_size < 1
-
-
-def test_robust_z_and_the_mad_zero_fallback():
-    z = statistics.robust_z([1.0, 2.0, 3.0, 4.0, 100.0])
-    assert z[2] == 0 and z[4] == pytest.approx(0.6745 * 97 / 1.0)
-    z0 = statistics.robust_z([5.0, 5.0, 5.0, 5.0, 6.0])  # MAD = 0: MeanAD fallback
-    assert z0[4] == pytest.approx(1.0 / (1.253314 * 0.2)) and z0[0] == 0
-    np.testing.assert_array_equal(statistics.robust_z([2.0, 2.0, 2.0]), 0.0)
-
-
-def _fleet(rng, n=12):
-    """True dimensions drawn like the scenario's default tolerances + the seed's Table I."""
-    truths = {
-        f"r{i:02d}": (
-            16.25 + 0.06 * rng.standard_normal(),
-            16.25 + 0.06 * rng.standard_normal(),
-            42.87 + 0.15 * rng.standard_normal(),
-        )
-        for i in range(n)
-    }
-    truths["tyre"] = (14.03, 16.23, 42.39)
-    truths["lever"] = (16.17, 16.20, 43.56)
-    return truths
-
-
-def _fleet_estimates(rng, estimator):
-    est = {}
-    for rid, truth in _fleet(rng).items():
-        camp = synthetic.campaign(rng, truth)
-        e = joint_estimate(camp) if estimator == "joint" else seed_estimate(camp.circuits).estimate
-        est[rid] = e.values
-    return est
-
-
-def _flagged(est):
-    return {(f.robot, f.parameter) for f in statistics.fleet_outliers(est) if f.flagged}
-
-
-def test_table_one_robots_are_flagged_as_fleet_outliers():
-    est = _fleet_estimates(np.random.default_rng(7), "joint")
-    flagged = _flagged(est)
-    assert ("tyre", "wheel_radius_left_mm") in flagged
-    assert ("lever", "half_wheelbase_mm") in flagged
-    assert not any(r.startswith("r") and p.startswith("wheel_radius") for r, p in flagged)
-    fd = statistics.fleet_median(est)
-    assert {"tyre", "lever"} <= set(fd.excluded)
-    assert fd.wheel_radius_mm == pytest.approx(16.25, abs=0.05)
-    assert fd.half_wheelbase_mm == pytest.approx(42.87, abs=0.15)
-
-
-def test_the_seed_estimator_flags_the_missing_tyre():
-    assert ("tyre", "wheel_radius_left_mm") in _flagged(
-        _fleet_estimates(np.random.default_rng(7), "seed")
-    )
-
-
-@pytest.mark.slow
-def test_detection_rates_over_many_fleets():
-    """A 4.6-σ wheelbase (fleet sd 0.15 mm) is flagged in most fleets by the joint estimator,
-    less often by the seed's (its L is three times noisier); a missing tyre always."""
-    rates = {}
-    for name in ("joint", "seed"):
-        hits = np.zeros(2)
-        for k in range(60):
-            fl = _flagged(_fleet_estimates(np.random.default_rng(300 + k), name))
-            hits += [("tyre", "wheel_radius_left_mm") in fl, ("lever", "half_wheelbase_mm") in fl]
-        rates[name] = hits / 60
-    assert rates["joint"][0] == 1.0 and rates["seed"][0] == 1.0
-    assert rates["joint"][1] >= 0.45 and rates["joint"][1] > rates["seed"][1]
 
 
 def test_compare_estimates_uses_the_reported_uncertainty():

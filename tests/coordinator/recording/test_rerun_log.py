@@ -14,6 +14,7 @@ import pyarrow as pa
 import pytest
 import rerun as rr
 
+from odocal.coordinator.estimation.fleet import RobotDimensions
 from odocal.coordinator.recording.recorder import FleetRecorder, recording_id_for
 from odocal.coordinator.recording.sinks import (
     RerunSinkError,
@@ -22,6 +23,7 @@ from odocal.coordinator.recording.sinks import (
     free_port,
     sink_from_args,
 )
+from odocal.coordinator.results.document import fleet_section
 from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare
 
 ROBOTS = ("A", "B", "C")
@@ -107,12 +109,15 @@ def synthetic_results(rng: np.random.Generator) -> dict:
         "campaign": "c-test",
         "fleet_name": "default",
         "robots": robots,
-        "fleet": {
-            "name": "default",
-            "median": {"wheel_radius_left_mm": 16.2, "n_robots": 3, "excluded": ["C"]},
-            "outliers": [{"robot": "C", "parameter": "half_wheelbase_mm", "robust_z": 9.1}],
-        },
+        "fleet": {"name": "default", **fleet_section(FLEET, {})},
     }
+
+
+FLEET = {
+    "A": RobotDimensions(values=(16.20, 16.26, 42.85), se=(0.004, 0.004, 0.025)),
+    "B": RobotDimensions(values=(16.24, 16.22, 42.87), se=(0.004, 0.004, 0.025)),
+    "C": RobotDimensions(values=(16.26, 16.25, 43.60), se=(0.004, 0.004, 0.025)),  # levered
+}
 
 
 def _log_campaign(rec: FleetRecorder, rng: np.random.Generator) -> list[dict]:
@@ -209,10 +214,9 @@ def test_results_tracks_and_blueprint_exist(saved):
         rb = store.stream().filter(content=path).to_chunks()[0].to_record_batch()
         return str(rb.column("TextDocument:text")[0])
 
-    assert "| C | half_wheelbase_mm | 9.1 |" in text("/results/outliers")
-    assert "median of 3 robots" in text("/results/outliers") and "R_l: 16.200" in text(
-        "/results/outliers"
-    )
+    assert "- C: L = 43.600 mm (fleet median 42.870" in text("/results/outliers")
+    assert "| L | 42.860 |" in text("/results/outliers")
+    assert "3 robots: outliers judged" in text("/results/outliers")
     assert "Fleet `default`, 3 robots" in text("/results/summary")
     assert "paired t, one-tailed" in text("/results/statistics")
     assert "| A | joint | 16.200 ± 0.010 [16.180, 16.220]" in text("/results/dimensions")

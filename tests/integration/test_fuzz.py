@@ -11,7 +11,7 @@ offending field named.
   the field (and the file, and the line);
 * parameter bounds at every hop: the coordinator before publishing (``RobotParams.
   with_dimensions`` and ``CampaignRunner._apply``), the agent before writing (bus and
-  in-process; see also ``tests/test_agent_bus.py::
+  in-process; see also ``tests/agent/test_agent_bus.py::
   test_out_of_bounds_parameters_are_refused_with_the_reason``), the simulated firmware before
   storing (``ParamsSet`` over ``sim://`` with pyserial: ``Error(params_out_of_bounds)``, the old
   set kept).
@@ -474,7 +474,8 @@ def test_agent_refuses_out_of_bounds_parameters_in_process_and_on_the_bus(
 
 def test_agent_refuses_radii_more_than_3_mm_apart(node: Node) -> None:
     """Such a set cannot even be constructed here; on the bus it is refused naming the field
-    (also ``tests/test_agent_bus.py::test_out_of_bounds_parameters_are_refused_with_the_reason``
+    (also
+    ``tests/agent/test_agent_bus.py::test_out_of_bounds_parameters_are_refused_with_the_reason``
     for a separate agent process)."""
     with pytest.raises(P.ParamsError, match="differs"):
         _unvalidated(wheel_radius_left_mm=13.0, wheel_radius_right_mm=16.1)
