@@ -1,7 +1,8 @@
 """Golden vectors of the serial protocol: messages and their exact frame bytes.
 
 ``serial_vectors.json`` (beside this module) is the reference both codecs are tested against:
-the Python codec in ``tests/test_serial_protocol.py`` and the firmware's C++ codec in its host
+the Python codec in ``tests/schemas/test_serial_protocol.py`` and the firmware's C++ codec in its
+host
 tests. Its shape::
 
     {"protocol_version": 1,

@@ -178,7 +178,7 @@ class LineSensors:
     resolution_mm
         Raster node spacing; the lookup is a bilinear interpolation of the exact coverage
         (at 0.5 mm and r = 4 mm: max error 6e-3 at the rim of the edge transition, < 3e-3
-        around the detection threshold; see ``tests/test_sensors.py``).
+        around the detection threshold; see ``tests/simswarm/test_sensors.py``).
 
     Notes
     -----
