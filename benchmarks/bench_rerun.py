@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import Figure, benchmark
-from odocal.coordinator.recording.recorder import FleetRecorder, SinkSpec
+from odocal.coordinator.recording.recorder import FleetRecorder
+from odocal.coordinator.recording.sinks import SinkSpec
 from odocal.schemas.scenario import Motion
 from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare
 

@@ -17,7 +17,7 @@ import zenoh
 
 from odocal.agent import zsession
 from odocal.coordinator.campaign.plan import CampaignConfig
-from odocal.coordinator.recording.recorder import add_rerun_arguments
+from odocal.coordinator.recording.sinks import add_rerun_arguments
 from odocal.coordinator.results.export import FORMATS, export
 from odocal.coordinator.store import Store, StoreError
 

@@ -74,9 +74,6 @@ CREATE TABLE IF NOT EXISTS params (
     body TEXT NOT NULL, PRIMARY KEY (fleet, robot_id, version));
 """
 
-RUN_STATES = ("planned", "running", "completed", "aborted", "failed")
-PARAM_STATES = ("approved", "in_force", "superseded", "rolled_back")
-
 
 class StoreError(RuntimeError):
     """The store could not be written or read (disk full, read-only, corrupt, wrong schema)."""

@@ -241,3 +241,14 @@ def test_a_module_alias_means_one_module_everywhere() -> None:
                         meaning.setdefault(a.asname, set()).add(f"{node.module}.{a.name}")
     clashes = {alias: sorted(mods) for alias, mods in meaning.items() if len(mods) > 1}
     assert not clashes, clashes
+
+
+def test_no_re_export_shims() -> None:
+    """A name is imported from the module that defines it (``__all__`` facades excepted)."""
+    shims = [
+        f"{p.relative_to(ROOT)}:{i}"
+        for p, _ in PARSED
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if "noqa: F401" in line
+    ]
+    assert not shims, shims

@@ -44,16 +44,7 @@ from odocal.coordinator.recording.entities import (
     track_entities,
 )
 from odocal.coordinator.recording.results_view import results_entities
-from odocal.coordinator.recording.sinks import (  # noqa: F401 (re-exported for callers)
-    DEFAULT_URL,
-    SINKS,
-    RerunSinkError,
-    SinkSpec,
-    add_rerun_arguments,
-    open_sinks,
-    sink_from_args,
-    stop_process,
-)
+from odocal.coordinator.recording.sinks import SinkSpec, open_sinks, sink_from_args, stop_process
 
 APPLICATION_ID = "odocal"
 _NAMESPACE = uuid.UUID("6f646f63-616c-4000-8000-726572756e00")  # fixed: ids must be stable

@@ -300,7 +300,8 @@ def test_serve_binds_loopback_and_still_saves(tmp_path):
 
 SIGTERM_CHILD = """
 import os, signal, sys, numpy as np
-from odocal.coordinator.recording.recorder import FleetRecorder, SinkSpec
+from odocal.coordinator.recording.recorder import FleetRecorder
+from odocal.coordinator.recording.sinks import SinkSpec
 rec = FleetRecorder("c-term", SinkSpec("save", path=sys.argv[1]))
 t = np.arange(500) * 0.01
 rec.log_run("A", 1, phase="baseline", procedure="linear", t_s=t, odom_xyth=np.zeros((500, 3)))
@@ -369,7 +370,8 @@ def test_ticks_default_to_odometry_at_the_edges(tmp_path):
 
 CONNECT_CHILD = """
 import sys, numpy as np
-from odocal.coordinator.recording.recorder import FleetRecorder, SinkSpec
+from odocal.coordinator.recording.recorder import FleetRecorder
+from odocal.coordinator.recording.sinks import SinkSpec
 url, robot, run_id = sys.argv[1], sys.argv[2], int(sys.argv[3])
 rec = FleetRecorder("c-shared", SinkSpec("connect", url=url))
 t = np.arange(80) * 0.1
