@@ -133,10 +133,26 @@ def _sample_encoding(obj: Any) -> str:
 def decode_sample(
     decoder: B.BusDecoder, sample: zenoh.Sample, expected: type | tuple[type, ...] | None
 ) -> B.AnyMessage | None:
-    """Decode a sample's payload (``None`` if rejected: logged and counted)."""
-    return decoder.decode(
-        sample.payload.to_bytes(), expected, _sample_encoding(sample), source=str(sample.key_expr)
-    )
+    """Decode a sample's payload (``None`` if rejected: logged and counted).
+
+    Identity comes from the key: a message on ``robot/<id>/…`` or ``params/<id>`` that names
+    another robot in its ``robot_id`` is dropped and counted as ``identity`` (whoever may
+    publish under a robot's keys speaks for that robot only).
+    """
+    key = str(sample.key_expr)
+    msg = decoder.decode(sample.payload.to_bytes(), expected, _sample_encoding(sample), source=key)
+    claimed = getattr(msg, "robot_id", None)
+    if msg is None or claimed is None:
+        return msg
+    try:
+        owner = K.parse(key).robot
+    except K.KeyExprError:
+        return msg
+    if owner and claimed != owner:
+        decoder.stats["identity"] += 1
+        log.warning("%s: dropped a message on %s that claims robot %r", decoder.name, key, claimed)
+        return None
+    return msg
 
 
 def _safe(callback: Callable[..., None], what: str) -> Callable[..., None]:

@@ -43,6 +43,19 @@ class RobotLost(RuntimeError):
     """The robot's agent left the bus (liveliness token gone) while we waited on it."""
 
 
+#: Results and measurements kept for runners that have not asked for them yet; beyond this the
+#: oldest are dropped (a flood of messages for runs nobody waits for stays bounded).
+PENDING_LIMIT = 4096
+
+
+def _keep(table: dict, key: tuple[str, str], msg: object) -> None:
+    """``table[key] = msg``, dropping the oldest entries beyond :data:`PENDING_LIMIT`."""
+    table.pop(key, None)
+    table[key] = msg
+    while len(table) > PENDING_LIMIT:
+        table.pop(next(iter(table)))
+
+
 class FleetBus:
     """Coordinator bus client.
 
@@ -74,8 +87,9 @@ class FleetBus:
         self._open = True
         self.alive: set[str] = set()
         self._gone_epoch: dict[str, int] = {}
-        self._results: dict[str, bus.RunResult] = {}
-        self._measures: dict[str, bus.Measurement] = {}
+        # by (robot, run): a message is only ever handed to the runner of the robot it came from
+        self._results: dict[tuple[str, str], bus.RunResult] = {}
+        self._measures: dict[tuple[str, str], bus.Measurement] = {}
         self._in_force: dict[str, RobotParams] = {}
         self.on_result: list[Callable[[bus.RunResult, bytes], None]] = []
         self.on_event: list[Callable[[bus.RunEvent, bytes], None]] = []
@@ -136,7 +150,7 @@ class FleetBus:
     def _on_result(self, msg: bus.RunResult) -> None:
         self._hooks(self.on_result, msg, bus.encode(msg))
         with self._cond:
-            self._results[msg.run_id] = msg
+            _keep(self._results, (msg.robot_id, msg.run_id), msg)
             self._robot_cond(msg.robot_id).notify_all()
 
     def _on_event(self, msg: bus.RunEvent) -> None:
@@ -149,7 +163,7 @@ class FleetBus:
     def _on_measure(self, msg: bus.Measurement) -> None:
         self._hooks(self.on_measurement, msg)
         with self._cond:
-            self._measures[msg.run_id] = msg
+            _keep(self._measures, (msg.robot_id, msg.run_id), msg)
             self._robot_cond(msg.robot_id).notify_all()
 
     def _unwanted(self, topic: str) -> bool:
@@ -223,8 +237,8 @@ class FleetBus:
         with self._cond:
             cond = self._robot_cond(robot)
             while True:
-                if run_id in table:
-                    item = table.pop(run_id)
+                if (robot, run_id) in table:
+                    item = table.pop((robot, run_id))
                     if accept is None or accept(item):
                         return item
                     log.info("%s: discarded a stale message of an earlier attempt", run_id)

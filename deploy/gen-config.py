@@ -41,6 +41,13 @@ def _chunk(value: str) -> str:
     return value
 
 
+#: What an agent may publish, declare or answer under its own ``robot/<id>/``: its liveliness
+#: token, its info and cmd queryables, its telemetry, events and results, and (simulation) the
+#: truth. Not ``measure``: an end-pose measurement is an operator's (the coordinator's
+#: ``measure`` command), never a robot's word about itself.
+AGENT_TOPICS = ("alive", "info", "cmd", "telemetry", "event", "result", "truth")
+
+
 def access_control(fleet: str, robots: list[str]) -> dict:
     """The router's ``access_control`` section.
 
@@ -48,7 +55,8 @@ def access_control(fleet: str, robots: list[str]) -> dict:
     subscribe to and discover ``odocal/**``, query robot status and approved
     parameters, and receive whatever the router forwards; only ``coordinator`` may publish
     parameters, serve them, and query ``robot/*/cmd``; ``agent-<id>`` may publish, declare
-    queryables and liveliness tokens, and reply, only under ``odocal/<fleet>/robot/<id>/``.
+    queryables and liveliness tokens, and reply, only on the :data:`AGENT_TOPICS` of
+    ``odocal/<fleet>/robot/<id>/``.
     """
     rules = [
         {
@@ -127,7 +135,7 @@ def access_control(fleet: str, robots: list[str]) -> dict:
                 "messages": ["put", "liveliness_token", "declare_queryable", "reply"],
                 "flows": ["ingress"],
                 "permission": "allow",
-                "key_exprs": [f"odocal/{fleet}/robot/{rid}/**"],
+                "key_exprs": [f"odocal/{fleet}/robot/{rid}/{topic}" for topic in AGENT_TOPICS],
             }
         )
         subjects.append({"id": name, "cert_common_names": [name]})

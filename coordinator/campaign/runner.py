@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -40,6 +41,11 @@ from odocal.schemas import bus
 from odocal.schemas.params import RobotParams
 
 log = logging.getLogger(__name__)
+
+#: Run states in which a run's events, result and measurement are stored.
+OPEN_RUN_STATES = ("planned", "running")
+#: Events stored per run; a normal run has a few dozen (lifecycle, ticks, sections).
+EVENTS_PER_RUN = 1000
 
 
 class RobotFailed(RuntimeError):
@@ -108,24 +114,44 @@ class CampaignRunner:
         self.on_runs_done: Callable[[], None] | None = None
         self._stop = threading.Event()
         self.store_error: StoreError | None = None
+        #: messages not stored because they did not belong (by kind): see :meth:`_belongs`
+        self.refused: Counter[str] = Counter()
+        self._events_per_run: dict[str, int] = {}
         fleet_bus.on_result.append(self._persist_result)
         fleet_bus.on_event.append(self._persist_event)
         fleet_bus.on_measurement.append(self._persist_measurement)
 
     # --- persistence hooks (Zenoh threads) ---------------------------------------------------
-    def _ours(self, run_id: str) -> bool:
-        return run_id.startswith(self.cid + ".")
+    def _belongs(self, run_id: str, robot: str, what: str) -> bool:
+        """A message is stored only for a run of this campaign, planned or running, of the
+        robot that sent it (the bus client already checked the sender against the key)."""
+        if not run_id.startswith(self.cid + "."):
+            return False
+        row = self.store.run(run_id)
+        if row is not None and row.robot_id == robot and row.status in OPEN_RUN_STATES:
+            return True
+        with self.progress.lock:
+            self.refused[what] += 1
+        log.warning("dropped a %s for %s from robot %s (not its open run)", what, run_id, robot)
+        return False
 
     def _persist_result(self, msg: bus.RunResult, raw: bytes) -> None:
-        if self._ours(msg.run_id):
+        if self._belongs(msg.run_id, msg.robot_id, "result"):
             self.store.save_result_payload(msg.run_id, raw)
 
     def _persist_event(self, msg: bus.RunEvent, raw: bytes) -> None:
-        if msg.run_id and self._ours(msg.run_id):
-            self.store.add_event(msg.run_id, raw)
+        if not msg.run_id or not self._belongs(msg.run_id, msg.robot_id, "event"):
+            return
+        with self.progress.lock:
+            n = self._events_per_run[msg.run_id] = self._events_per_run.get(msg.run_id, 0) + 1
+        if n > EVENTS_PER_RUN:
+            with self.progress.lock:
+                self.refused["event over the per-run cap"] += 1
+            return
+        self.store.add_event(msg.run_id, raw)
 
     def _persist_measurement(self, msg: bus.Measurement) -> None:
-        if self._ours(msg.run_id):
+        if self._belongs(msg.run_id, msg.robot_id, "measurement"):
             self.store.add_measurement(
                 msg.run_id, msg.robot_id, msg.x_mm, msg.y_mm, msg.theta_deg, msg.source
             )

@@ -327,8 +327,9 @@ def test_coordinator_receivers_count_garbage_and_keep_working(node: Node) -> Non
         sent += 2
     assert _wait(lambda: fb.decoder.errors - before == sent), (fb.decoder.errors - before, sent)
     assert got == []
-    # the receivers still work: a valid telemetry batch arrives
-    node.session.put(keys.robot("Z", "telemetry"), B.encode(good["telemetry"]))
+    # the receivers still work: a valid telemetry batch arrives (on its own robot's key)
+    own = good["telemetry"].robot_id
+    node.session.put(keys.robot(own, "telemetry"), B.encode(good["telemetry"]))
     assert _wait(lambda: got == [good["telemetry"]])
     fb.on_telemetry.remove(got.append)
     fb.on_truth.remove(got.append)

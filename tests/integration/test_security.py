@@ -220,7 +220,8 @@ def test_generated_configs_load_and_examples_are_current(pki, tmp_path):
     )["access_control"]
     assert acl["enabled"] and acl["default_permission"] == "deny"
     agent_b = next(r for r in acl["rules"] if r["id"] == "agent-B")
-    assert agent_b["key_exprs"] == [f"odocal/{FLEET}/robot/B/**"]
+    topics = ("alive", "info", "cmd", "telemetry", "event", "result", "truth")
+    assert agent_b["key_exprs"] == [f"odocal/{FLEET}/robot/B/{t}" for t in topics]  # no measure
     # the examples under deploy/ are exactly what the documented command writes
     out = tmp_path / "examples"
     args = [a if a != "deploy" else str(out) for a in EXAMPLE_ARGS]
@@ -284,8 +285,9 @@ def bus(pki, router):
         rec = {name: Recorder() for name in ("at_a", "witness", "qa", "qb", "alive")}
         entities = [
             a.declare_subscriber(KEYS.everything(), record_samples(rec["at_a"])),
-            a.declare_queryable(f"{KEYS.prefix}/robot/A/*", serve(rec["qa"])),
-            b.declare_queryable(f"{KEYS.prefix}/robot/B/*", serve(rec["qb"])),
+            # as the real agents: one queryable per served key (the ACL names each topic)
+            *(a.declare_queryable(k, serve(rec["qa"])) for k in (KEYS.info("A"), KEYS.cmd("A"))),
+            *(b.declare_queryable(k, serve(rec["qb"])) for k in (KEYS.info("B"), KEYS.cmd("B"))),
             obs.declare_subscriber(KEYS.everything(), record_samples(rec["witness"])),
             co.declare_queryable(KEYS.all_params(), lambda q: q.reply(q.key_expr, b"approved")),
             co.liveliness().declare_subscriber(
@@ -328,7 +330,8 @@ FORGERIES = {
     "agent-B": ([KEYS.params("A"), KEYS.result("A")], [KEYS.cmd("A")], KEYS.info("A")),
     "observer": ([KEYS.params("A"), KEYS.event("A")], [KEYS.cmd("A"), KEYS.cmd("B")],
                  KEYS.info("A")),
-    "agent-A": ([KEYS.params("A"), KEYS.params("B"), KEYS.result("B")], [KEYS.cmd("B")],
+    "agent-A": ([KEYS.params("A"), KEYS.params("B"), KEYS.result("B"), KEYS.measure("A")],
+                [KEYS.cmd("B")],
                 KEYS.info("B")),
     "coordinator": ([KEYS.result("A"), KEYS.telemetry("B")], [], KEYS.info("A")),
 }  # fmt: skip
