@@ -141,9 +141,13 @@ def _start_simulator(scenario: Path, fleet: str, endpoints: list[str], out_dir: 
 
 
 def _discover(fb: FleetBus, args, wanted: list[str] | None, endpoints: list[str]) -> list[str]:
-    """The robots the campaign runs on: those wanted (or all) that joined in time."""
-    alive = fb.wait_for_robots(expect=args.expect, robots=wanted, timeout=args.discovery_timeout)
-    robots = sorted(alive & set(wanted)) if wanted else sorted(alive)
+    """The robots the campaign runs on: those wanted (or all) that joined in time and answer
+    as robots, at most ``--expect`` and ``--max-robots`` of them."""
+    limit = min(args.expect or args.max_robots, args.max_robots)
+    found = fb.discover(
+        timeout=args.discovery_timeout, robots=wanted, expect=args.expect, limit=limit
+    )
+    robots = sorted(found.adopted)
     if not robots:
         endpoint = (endpoints or ["tcp/HOST:7447"])[0]
         raise CampaignSetupError(
@@ -152,12 +156,21 @@ def _discover(fb: FleetBus, args, wanted: list[str] | None, endpoints: list[str]
             ),
             code=3,
         )
-    missing = sorted(set(wanted or []) - set(robots))
-    if missing:
-        print(f"warning: not on the bus, left out: {', '.join(missing)}", file=sys.stderr)
+    _warn(
+        "not on the bus, left out", sorted(set(wanted or []) - set(robots) - set(found.not_robots))
+    )
+    _warn("a liveliness token but no robot behind it (no valid info), ignored", found.not_robots)
+    _warn(f"beyond the {limit} robots to calibrate (--expect/--max-robots), ignored",
+          found.left_out)  # fmt: skip
     if args.expect and len(robots) < args.expect:
         print(f"warning: expected {args.expect} robots, found {len(robots)}", file=sys.stderr)
     return robots
+
+
+def _warn(what: str, robots: list[str], show: int = 10) -> None:
+    if robots:
+        more = f" and {len(robots) - show} more" if len(robots) > show else ""
+        print(f"warning: {what}: {', '.join(robots[:show])}{more}", file=sys.stderr)
 
 
 def _write_outputs(results: dict, viz: CampaignRerun, out_dir: Path) -> Path:

@@ -22,6 +22,8 @@ from odocal.coordinator.results.export import FORMATS, export
 from odocal.coordinator.store import Store, StoreError
 
 DEFAULT_OUT = "odocal-out"
+#: The most robots a campaign adopts by default: the simulated 1,000-robot campaign runs here.
+MAX_ROBOTS = 1000
 
 
 def _store_arg(p: argparse.ArgumentParser) -> None:
@@ -44,7 +46,13 @@ def _run_fleet_parser(sub) -> None:
     d = CampaignConfig()
     g = p.add_argument_group("robots")
     g.add_argument("--fleet", default="default", help="fleet name (default: %(default)s)")
-    g.add_argument("--expect", type=int, help="wait for N robots")
+    g.add_argument("--expect", type=int, help="wait for N robots (and calibrate at most N)")
+    g.add_argument(
+        "--max-robots",
+        type=int,
+        default=MAX_ROBOTS,
+        help="never adopt more robots than this (default %(default)s: what this machine runs)",
+    )
     g.add_argument("--robots", help="comma-separated robot ids to calibrate")
     g.add_argument(
         "--discovery-timeout", type=float, default=30.0, help="seconds to wait for robots"

@@ -7,7 +7,7 @@ once, through a single ordered subscriber, to the whole fleet's
 handled before its result), watches liveliness, serves ``params/*`` from a callback (the
 store), and lets campaign workers wait on what they need with timeouts:
 
-* :meth:`FleetBus.wait_for_robots` — discovery through liveliness tokens;
+* :meth:`FleetBus.discover` — liveliness tokens as candidates, adopted when ``info`` answers;
 * :meth:`FleetBus.run` — a ``RunCmd`` query to ``robot/<id>/cmd``, answered ``accepted`` or an
   error :class:`~odocal.schemas.bus.CmdReply`;
 * :meth:`FleetBus.wait_result` / :meth:`FleetBus.wait_measurement` — the run's
@@ -29,6 +29,8 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 
 import zenoh
 
@@ -41,6 +43,16 @@ log = logging.getLogger(__name__)
 
 class RobotLost(RuntimeError):
     """The robot's agent left the bus (liveliness token gone) while we waited on it."""
+
+
+@dataclass
+class Adoption:
+    """What :meth:`FleetBus.adopt` found: robots adopted, tokens with no robot behind them
+    (no valid ``info``), and real or unasked candidates beyond the limit."""
+
+    adopted: list[str] = field(default_factory=list)
+    not_robots: list[str] = field(default_factory=list)
+    left_out: list[str] = field(default_factory=list)
 
 
 #: Results and measurements kept for runners that have not asked for them yet; beyond this the
@@ -197,10 +209,8 @@ class FleetBus:
     def wait_for_robots(
         self, *, expect: int | None = None, robots: Iterable[str] | None = None, timeout: float
     ) -> set[str]:
-        """Wait until ``expect`` robots (or every one of ``robots``) are alive; return who is.
-
-        With neither, waits the whole ``timeout`` and returns whoever joined.
-        """
+        """Wait until ``expect`` tokens (or every one of ``robots``) are alive; return who is.
+        Tokens only: :meth:`discover` is what adopts robots for a campaign."""
         wanted = set(robots or ())
 
         def enough() -> bool:
@@ -211,6 +221,75 @@ class FleetBus:
         with self._cond:
             self._cond.wait_for(enough, timeout)
             return set(self.alive)
+
+    def discover(
+        self,
+        *,
+        timeout: float,
+        robots: Iterable[str] | None = None,
+        expect: int | None = None,
+        limit: int = 1000,
+    ) -> Adoption:
+        """Adopt robots as their liveliness tokens appear, until done or ``timeout``.
+
+        Done: every one of ``robots`` adopted (only those are candidates), or ``expect`` (at
+        most ``limit``) adopted; with neither, the whole ``timeout`` is waited and whoever
+        answered is adopted, up to ``limit``. Each token is asked once (:meth:`adopt`).
+        """
+        wanted = set(robots or ())
+        goal = min(expect or limit, limit)
+        deadline = time.monotonic() + timeout
+        seen: set[str] = set()
+        found = Adoption()
+        while self._open:
+            with self._cond:
+                self._cond.wait_for(
+                    lambda: bool(self._candidates(wanted) - seen) or not self._open,
+                    max(0.0, deadline - time.monotonic()),
+                )
+                fresh = sorted(self._candidates(wanted) - seen)
+            seen.update(fresh)
+            part = self.adopt(fresh, goal - len(found.adopted))
+            found.adopted += part.adopted
+            found.not_robots += part.not_robots
+            found.left_out += part.left_out
+            if wanted:
+                done = wanted <= set(found.adopted)
+            else:
+                done = expect is not None and len(found.adopted) >= goal
+            if done or len(found.adopted) >= goal or time.monotonic() >= deadline:
+                break
+        return found
+
+    def _candidates(self, wanted: set[str]) -> set[str]:
+        return self.alive & wanted if wanted else set(self.alive)
+
+    def adopt(
+        self, candidates: Iterable[str], limit: int, timeout: float = 3.0, workers: int = 16
+    ) -> Adoption:
+        """Which candidates are real robots (see :class:`Adoption`).
+
+        A liveliness token is only a candidate; a robot is adopted when its ``info`` answers
+        with a valid :class:`~odocal.schemas.bus.RobotInfo` for that id (the bus client drops a
+        reply that names another robot). Candidates are asked in order, ``workers`` at a time,
+        until ``limit`` are adopted: thousands of tokens cost at most ``workers`` threads, and
+        the candidates not asked once the limit is reached are left out.
+        """
+        queue = list(candidates)
+        result = Adoption()
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="adopt") as pool:
+            while queue and len(result.adopted) < limit and self._open:
+                batch, queue = queue[:workers], queue[workers:]
+                infos = pool.map(lambda r: self.info(r, timeout), batch)
+                for rid, info in zip(batch, infos, strict=True):
+                    if info is None or info.robot_id != rid:
+                        result.not_robots.append(rid)
+                    elif len(result.adopted) < limit:
+                        result.adopted.append(rid)
+                    else:
+                        result.left_out.append(rid)
+        result.left_out += queue
+        return result
 
     def wait_alive(self, robot: str, timeout: float) -> bool:
         with self._cond:

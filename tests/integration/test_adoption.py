@@ -1,0 +1,107 @@
+"""Adoption needs a real robot: liveliness tokens are candidates, ``info`` decides (issue 18).
+
+A coordinator session listens on loopback TCP; a second, plain Zenoh session connects to it
+and plays the crowd: many liveliness tokens with nothing behind them, a liar whose ``info``
+names another robot, and a few real robots whose ``info`` answers for themselves.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import msgspec
+import pytest
+
+from odocal.agent import zsession as Z
+from odocal.coordinator.fleet_bus import FleetBus
+from odocal.schemas import bus
+
+INFO = next(m for m in bus.examples() if isinstance(m, bus.RobotInfo))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Crowd:
+    """Fake tokens, a liar and real robots on one session connected to the coordinator's."""
+
+    def __init__(self, endpoint: str, keys, fakes: int, real: list[str]) -> None:
+        self.session = Z.open_session(Z.make_config(connect=[endpoint], listen=[]))
+        self.entities = []
+        for rid in real + ["liar"]:
+            claimed = "someone-else" if rid == "liar" else rid
+            reply = bus.encode(msgspec.structs.replace(INFO, robot_id=claimed))
+            self.entities.append(self.session.declare_queryable(keys.info(rid), self._serve(reply)))
+        names = [f"fake{k:05d}" for k in range(fakes)] + real + ["liar"]
+        self.entities += [self.session.liveliness().declare_token(keys.alive(n)) for n in names]
+
+    @staticmethod
+    def _serve(reply: bytes):
+        def on_query(query) -> None:
+            with query:
+                query.reply(query.key_expr, reply)
+
+        return on_query
+
+    def close(self) -> None:
+        for e in self.entities:
+            e.undeclare()
+        Z.close_session(self.session)
+
+
+@pytest.fixture
+def coordinator():
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    session = Z.open_session(Z.make_config(listen=[endpoint], connect=[]))
+    fb = FleetBus(session, "crowd")
+    yield endpoint, fb
+    fb.close()
+    Z.close_session(session)
+
+
+def _adopt(coordinator, fakes: int, expect: int):
+    endpoint, fb = coordinator
+    real = [f"robot{k}" for k in range(expect)]
+    crowd = Crowd(endpoint, fb.keys, fakes, real)
+    try:
+        threads = threading.active_count()
+        t0 = time.monotonic()
+        found = fb.discover(timeout=60.0, expect=expect, limit=expect)
+        took = time.monotonic() - t0
+        extra = threading.active_count() - threads
+        return real, found, took, extra
+    finally:
+        crowd.close()
+
+
+def test_tokens_without_a_robot_and_a_liar_are_not_adopted(coordinator) -> None:
+    real, found, _took, _peak = _adopt(coordinator, fakes=200, expect=2)
+    assert sorted(found.adopted) == real
+    assert "liar" in found.not_robots or "liar" in found.left_out
+    assert not set(found.not_robots) & set(real)
+
+
+def test_expect_adopts_at_most_n_and_names_the_rest(coordinator) -> None:
+    endpoint, fb = coordinator
+    crowd = Crowd(endpoint, fb.keys, 0, ["r1", "r2", "r3"])
+    try:
+        found = fb.discover(timeout=30.0, robots=None, expect=2, limit=2)
+        assert len(found.adopted) == 2
+        others = set(found.left_out) | set(found.not_robots)
+        assert {"r1", "r2", "r3"} - set(found.adopted) <= others
+    finally:
+        crowd.close()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_three_thousand_fake_tokens_leave_a_five_robot_campaign_of_five(coordinator) -> None:
+    real, found, took, extra = _adopt(coordinator, fakes=3000, expect=5)
+    assert sorted(found.adopted) == real
+    assert extra <= 20, f"{extra} threads left after adopting"
+    print(f"3,000 fake tokens: adopted 5 in {took:.1f} s, {extra} extra threads at the end")
