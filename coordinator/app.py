@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+import os
 import signal
 import sys
 import tempfile
-import threading
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -21,7 +21,7 @@ from pathlib import Path
 from odocal.agent import zsession
 from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
 from odocal.coordinator.campaign.plan import CampaignConfig
-from odocal.coordinator.campaign.runner import CampaignRunner, Progress
+from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped, Progress
 from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.recording.campaign_view import CampaignRerun
 from odocal.coordinator.recording.recorder import recorder_from_args
@@ -188,6 +188,36 @@ def _write_outputs(results: dict, viz: CampaignRerun, out_dir: Path) -> Path:
     return report
 
 
+class StopSignals:
+    """SIGINT and SIGTERM stop the campaign in order; a second one forces (the default action).
+
+    ``stop`` is what the first signal calls (the discovery's, then the runner's abort).
+    """
+
+    def __init__(self, stop) -> None:
+        self.stop = stop
+        self.signum: int | None = None
+
+    def install(self, stack: ExitStack) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old = signal.signal(sig, self._handle)
+            stack.callback(signal.signal, sig, old)
+
+    def _handle(self, signum: int, _frame) -> None:
+        if self.signum is not None:
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        self.signum = signum
+        name = signal.Signals(signum).name
+        print(f"{name}: stopping the campaign in order (again to force)", file=sys.stderr)
+        self.stop()
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + (self.signum or 0)
+
+
 def run_fleet(args) -> int:
     """The ``run-fleet`` command. Returns the process exit code."""
     try:
@@ -211,10 +241,12 @@ def _run_fleet(args) -> int:
         endpoints = zsession.listen_locators(session)
         fb = FleetBus(session, fleet, params_source=lambda rid: store.latest_params(fleet, rid))
         stack.callback(fb.close)
+        signals = StopSignals(fb.cancel_waits)
+        signals.install(stack)
 
         truths: dict[str, dict] = {}
-        sim: SimFleetProcess | None = None
         wanted: list[str] | None = args.robots.split(",") if args.robots else None
+        sim: SimFleetProcess | None = None
         if scenario is not None:
             truths = scenario_truths(scenario)
             wanted = wanted or sorted(truths)
@@ -227,7 +259,9 @@ def _run_fleet(args) -> int:
             f"listening on {', '.join(endpoints) or '-'}"
         )
         robots = _discover(fb, args, wanted, endpoints)
-
+        if signals.signum is not None:
+            print("run-fleet: stopped during discovery; nothing was run", file=sys.stderr)
+            return signals.exit_code
         unattended = scenario is not None or args.unattended
         operator = AutoOperator() if unattended else TerminalOperator(button=not args.no_button)
         rp, update = _progress_display(sys.stderr.isatty() and not args.quiet)
@@ -235,27 +269,33 @@ def _run_fleet(args) -> int:
             store, fb, cid, fleet, robots, config, operator=operator, truths=truths,
             on_change=update,
         )  # fmt: skip
+        signals.stop = runner.abort
         viz = CampaignRerun(recorder_from_args(args, cid, out_dir, robots=robots))
         viz.attach(fb)
-        stop_signal = threading.Event()
-
-        def on_signal(signum, _frame) -> None:
-            stop_signal.set()
-            runner.abort()
-
-        old = signal.signal(signal.SIGTERM, on_signal)
-        stack.callback(signal.signal, signal.SIGTERM, old)
         if rp is not None:
             stack.enter_context(rp)
         if sim is not None:
             # once every run is done and stored the simulated fleet is not needed for the
             # outputs (its idle clock would only compete with them for the CPU)
             runner.on_runs_done = sim.terminate
-        results = runner.run()
-        report = _write_outputs(results, viz, out_dir)
-        n_ok = sum(r["status"] == "calibrated" for r in results["robots"].values())
-        print(
-            f"campaign {cid}: {n_ok}/{len(robots)} robots calibrated; "
-            f"results in {out_dir / 'results.json'}; report {report}"
-        )
-        return 0 if n_ok == len(robots) and not stop_signal.is_set() else 1
+        try:
+            results = runner.run()
+        except CampaignStopped:
+            print(
+                f"campaign {cid} stopped; nothing was lost. Continue it with:\n"
+                f"    odocal-coordinator run-fleet --resume {cid} --store {store_path}",
+                file=sys.stderr,
+            )
+            return signals.exit_code if signals.signum else 1
+        return _finish(results, viz, out_dir, cid, robots)
+
+
+def _finish(results: dict, viz: CampaignRerun, out_dir: Path, cid: str, robots: list[str]) -> int:
+    """Write the outputs, say how it went; the exit code (0 when every robot calibrated)."""
+    report = _write_outputs(results, viz, out_dir)
+    n_ok = sum(r["status"] == "calibrated" for r in results["robots"].values())
+    print(
+        f"campaign {cid}: {n_ok}/{len(robots)} robots calibrated; "
+        f"results in {out_dir / 'results.json'}; report {report}"
+    )
+    return 0 if n_ok == len(robots) else 1

@@ -97,6 +97,7 @@ class FleetBus:
         self._cond = threading.Condition(self._lock)  # robots, parameters in force, closing
         self._robot_conds: dict[str, threading.Condition] = {}  # a robot's results, measures
         self._open = True
+        self._cancelled = False  # cancel_waits(): every waiter returns at once
         self.alive: set[str] = set()
         self._gone_epoch: dict[str, int] = {}
         # by (robot, run): a message is only ever handed to the runner of the robot it came from
@@ -120,6 +121,20 @@ class FleetBus:
             skip=self._unwanted,
         )
         self.client.serve_params(self._approved)
+
+    def cancel_waits(self) -> None:
+        """Make every wait of this bus return now (its "nothing came" value); sending commands
+        still works (a stopping campaign stops its robots)."""
+        with self._cond:
+            self._cancelled = True
+            self._cond.notify_all()
+            for cond in self._robot_conds.values():
+                cond.notify_all()
+
+    @property
+    def waiting(self) -> bool:
+        """Whether waits may still block (open and not cancelled)."""
+        return self._open and not self._cancelled
 
     def close(self) -> None:
         """Undeclare everything (the session stays open)."""
@@ -241,10 +256,10 @@ class FleetBus:
         deadline = time.monotonic() + timeout
         seen: set[str] = set()
         found = Adoption()
-        while self._open:
+        while self.waiting:
             with self._cond:
                 self._cond.wait_for(
-                    lambda: bool(self._candidates(wanted) - seen) or not self._open,
+                    lambda: bool(self._candidates(wanted) - seen) or not self.waiting,
                     max(0.0, deadline - time.monotonic()),
                 )
                 fresh = sorted(self._candidates(wanted) - seen)
@@ -278,7 +293,7 @@ class FleetBus:
         queue = list(candidates)
         result = Adoption()
         with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="adopt") as pool:
-            while queue and len(result.adopted) < limit and self._open:
+            while queue and len(result.adopted) < limit and self.waiting:
                 batch, queue = queue[:workers], queue[workers:]
                 infos = pool.map(lambda r: self.info(r, timeout), batch)
                 for rid, info in zip(batch, infos, strict=True):
@@ -293,7 +308,8 @@ class FleetBus:
 
     def wait_alive(self, robot: str, timeout: float) -> bool:
         with self._cond:
-            return self._cond.wait_for(lambda: robot in self.alive, timeout)
+            self._cond.wait_for(lambda: robot in self.alive or not self.waiting, timeout)
+            return robot in self.alive
 
     def gone_epoch(self, robot: str) -> int:
         """How many times ``robot`` has left the bus (to detect a loss while waiting)."""
@@ -325,7 +341,7 @@ class FleetBus:
                 if self._gone_epoch.get(robot, 0) != epoch:
                     raise RobotLost(f"{robot} left the bus")
                 left = deadline - time.monotonic()
-                if left <= 0 or not self._open:
+                if left <= 0 or not self.waiting:
                     return None
                 cond.wait(left)
 
@@ -345,7 +361,7 @@ class FleetBus:
     def wait_idle(self, robot: str, timeout: float) -> bool:
         """Poll ``info`` until the robot reports ``idle`` (after a stop)."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and self.waiting:
             info = self.info(robot, timeout=min(2.0, max(0.1, deadline - time.monotonic())))
             if info is not None and info.state == "idle":
                 return True
@@ -369,11 +385,13 @@ class FleetBus:
     def wait_params_in_force(self, robot: str, version: int, timeout: float) -> RobotParams | None:
         """Wait for the agent to announce ``version`` in force (after its read-back)."""
         with self._cond:
-            ok = self._cond.wait_for(
-                lambda: (p := self._in_force.get(robot)) is not None and p.version >= version,
-                timeout,
-            )
-            return self._in_force.get(robot) if ok else None
+
+            def confirmed() -> bool:
+                p = self._in_force.get(robot)
+                return p is not None and p.version >= version
+
+            self._cond.wait_for(lambda: confirmed() or not self.waiting, timeout)
+            return self._in_force.get(robot) if confirmed() else None
 
     def publish_progress(self, progress: bus.CampaignProgress) -> None:
         self.client.publish_progress(progress)

@@ -76,8 +76,14 @@ class SimFleetProcess:
             "--log-level",
             log_level,
         ]
+        # its own session: a Ctrl-C in the terminal reaches the coordinator only, which stops
+        # the campaign in order and then the simulator
         self.proc = subprocess.Popen(
-            cmd, stdout=self.log_file, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent
+            cmd,
+            stdout=self.log_file,
+            stderr=subprocess.STDOUT,
+            preexec_fn=_die_with_parent,
+            start_new_session=True,
         )
 
     def terminate(self) -> None:

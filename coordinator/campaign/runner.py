@@ -52,6 +52,10 @@ class RobotFailed(RuntimeError):
     """A robot cannot finish the campaign; the message is the reason recorded."""
 
 
+class CampaignStopped(RuntimeError):
+    """The campaign was stopped (a signal): nothing is marked failed, ``--resume`` continues."""
+
+
 @dataclass
 class Progress:
     """Counters the terminal display and ``campaign/<cid>/progress`` show."""
@@ -196,6 +200,8 @@ class CampaignRunner:
                 f"campaign {self.cid} stopped: {self.store_error}. Nothing is half-written; "
                 f"continue with run-fleet --resume {self.cid} once the store is writable"
             )
+        if self._stop.is_set():
+            raise CampaignStopped(f"campaign {self.cid} stopped")
         if self.on_runs_done is not None:
             self.on_runs_done()
         t0 = time.perf_counter()
@@ -207,7 +213,18 @@ class CampaignRunner:
         return results
 
     def abort(self) -> None:
+        """Stop the campaign in order: every wait returns, runs in progress are stopped on the
+        robots and recorded ``aborted`` (not failed), robots keep their phase for a resume."""
         self._stop.set()
+        self.bus.cancel_waits()
+
+    @property
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
+    def _check_stop(self) -> None:
+        if self._stop.is_set():
+            raise CampaignStopped("campaign stopped")
 
     def _robot(self, rid: str) -> None:
         try:
@@ -230,7 +247,12 @@ class CampaignRunner:
             with self.progress.lock:
                 self.store_error = self.store_error or exc
             self.abort()
+        except CampaignStopped:
+            log.info("robot %s: stopped with the campaign (resumable)", rid)
         except RobotFailed as exc:
+            if self._stop.is_set():  # a wait cut short by the stop, not the robot's fault
+                log.info("robot %s: stopped with the campaign (resumable)", rid)
+                return
             log.error("robot %s failed: %s", rid, exc)
             self._set(rid, "failed", str(exc))
         except Exception as exc:  # noqa: BLE001 - one robot's bug must not stop the fleet
@@ -272,8 +294,7 @@ class CampaignRunner:
         done = {r.run_id for r in self.store.runs(self.cid, rid, phase, status="completed")}
         pending = [s for s in phase_runs(self.cfg, self.cid, rid, phase) if s.run_id not in done]
         while pending:
-            if self._stop.is_set():
-                raise RobotFailed("campaign aborted")
+            self._check_stop()
             kinds = list(dict.fromkeys(s.track for s in pending))
             slot = self.pool.acquire(kinds, timeout=1.0)
             if slot is None:
@@ -296,9 +317,14 @@ class CampaignRunner:
         """Try ``spec`` until it completes or its :class:`RetryBudget` is spent."""
         budget = RetryBudget(self.cfg.max_attempts)
         while not budget.exhausted:
+            self._check_stop()
             outcome = self._attempt(spec, slot)
             if outcome.kind == "completed":
                 return
+            if self._stop.is_set():
+                self.bus.stop(spec.robot_id, "coordinator: campaign stopped")
+                self.store.abort_run(spec.run_id, "campaign stopped")
+                raise CampaignStopped("campaign stopped")
             self.store.abort_run(spec.run_id, outcome.reason)
             costly = budget.charge(outcome)
             if costly:
@@ -367,8 +393,7 @@ class CampaignRunner:
         if costly or not outcome.robot_away:
             return
         if not self._wait_reachable(rid, self.reconnect_timeout_s):
-            if self._stop.is_set():
-                raise RobotFailed("campaign aborted")
+            self._check_stop()
             raise RobotFailed(
                 f"{spec.run_id}: {outcome.reason}, and not back within "
                 f"{self.reconnect_timeout_s:.0f} s"

@@ -1,0 +1,84 @@
+"""Ctrl-C and SIGTERM stop a campaign in order, and ``--resume`` finishes it (issue 18).
+
+A real ``run-fleet --sim`` process; a bystander on the bus watches ``campaign/<cid>/progress``
+and sends the signal once some runs are done. Then: exit 130 (143), no traceback, the exact
+resume command, no robot or run marked failed, and the resumed campaign calibrates everyone.
+"""
+
+from __future__ import annotations
+
+import queue
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
+
+import pytest
+from tests_support import SCENARIO_TWO, SHORT, wait_for
+
+from odocal.agent import zsession
+from odocal.schemas import bus
+from odocal.schemas.keys import Keys
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cmd(tmp_path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "odocal.coordinator.cli", "run-fleet", "--quiet",
+            "--out", str(tmp_path / "out"), "--rerun", "off", "--fleet", "e2e", *extra]  # fmt: skip
+
+
+def _stop_midway(tmp_path, sig: signal.Signals) -> tuple[subprocess.CompletedProcess, str]:
+    scenario = tmp_path / "fleet.toml"
+    scenario.write_text(SCENARIO_TWO)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    progress: queue.Queue = queue.Queue()
+    watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
+    sub = watcher.declare_subscriber(
+        Keys("e2e").all_progress(),
+        lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
+    )
+    proc = subprocess.Popen(
+        _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        seen = wait_for(progress, lambda p: p.runs_done >= 3, timeout=120)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sub.undeclare()
+        zsession.close_session(watcher)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), seen.campaign_id
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize(
+    "sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)], ids=str
+)
+def test_a_signal_stops_in_order_and_the_resume_finishes(tmp_path, sig) -> None:
+    stopped, cid = _stop_midway(tmp_path, sig)
+    assert stopped.returncode == 128 + sig, stopped.stdout + stopped.stderr
+    assert "Traceback" not in stopped.stderr, stopped.stderr
+    store = tmp_path / "out" / "odocal.sqlite"
+    hint = f"odocal-coordinator run-fleet --resume {cid} --store {store}"
+    assert hint in stopped.stderr
+    with sqlite3.connect(store) as db:
+        robots = dict(db.execute("SELECT robot_id, status FROM robots"))
+        runs = dict(db.execute("SELECT status, count(*) FROM runs GROUP BY status"))
+    assert "failed" not in robots.values() and "failed" not in runs, (robots, runs)
+    assert runs.get("completed", 0) >= 3
+
+    again = _cmd(
+        tmp_path, "--resume", cid, "--store", str(store), "--sim", str(tmp_path / "fleet.toml")
+    )
+    resumed = subprocess.run(again, capture_output=True, text=True, timeout=240)
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert "2/2 robots calibrated" in resumed.stdout
