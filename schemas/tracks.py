@@ -153,9 +153,12 @@ class Pieces:
         return out
 
 
-def _pieces(straights: list[tuple], arcs: list[tuple]) -> Pieces:
+def make_pieces(straights: list[tuple], arcs: list[tuple]) -> Pieces:
     """Build :class:`Pieces` from ``(x0, y0, x1, y1, width, layer)`` and
-    ``(cx, cy, radius, start, sweep, width, layer)`` tuples (angles in rad, sweep > 0)."""
+    ``(cx, cy, radius, start, sweep, width, layer)`` tuples (angles in rad, sweep > 0).
+
+    Every printed track builds its ink with it (also :mod:`odocal.schemas.station`).
+    """
     s = np.array(straights, float).reshape(-1, 6)
     a = np.array(arcs, float).reshape(-1, 7)
     vec = s[:, 2:4] - s[:, 0:2]
@@ -282,7 +285,7 @@ class Circuit(_LineTrack, frozen=True, kw_only=True, tag="circuit"):
             self._tick(s, 2 * r),
             self._tick(0.0, 2 * r),
         ]
-        return _pieces(lines + ticks, [(s, r, r, -np.pi / 2, np.pi, w, 0)])
+        return make_pieces(lines + ticks, [(s, r, r, -np.pi / 2, np.pi, w, 0)])
 
     def sections(self, direction: Direction | int = "ccw") -> tuple[Section, ...]:
         """Nominal sections: straight d, turn ±π (left for ccw), straight d."""
@@ -340,7 +343,7 @@ class LinearStrip(_LineTrack, frozen=True, kw_only=True, tag="linear"):
     def _build_pieces(self) -> Pieces:
         k = self.scale
         n, lead = self.length_mm * k, self.lead_mm * k
-        return _pieces(
+        return make_pieces(
             [
                 (-lead, 0.0, n + lead, 0.0, self.line_width_mm * k, 0),
                 self._tick(0.0, 0.0),
@@ -389,7 +392,7 @@ class UMBmarkSquare(_Track, frozen=True, kw_only=True, tag="umbmark"):
         k = self.scale
         s, e, w = self.side_mm * k, self.corner_mark_mm * k, self.mark_width_mm * k
         # horizontal sides on layer 0, vertical on layer 1: crossings combine as a union
-        return _pieces(
+        return make_pieces(
             [
                 (-e, 0.0, s + e, 0.0, w, 0),
                 (-e, s, s + e, s, w, 0),
