@@ -159,11 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
     zsession.add_zenoh_arguments(p)
 
     p = sub.add_parser("tracks", help="write the printable tracks as 1:1 SVG files")
-    p.add_argument("out", help="directory for circuit.svg, strip.svg, square.svg")
+    p.add_argument(
+        "out", help="directory for circuit.svg, strip.svg, square.svg, station.svg, target.svg"
+    )
     p.add_argument("--arc-radius", type=float, default=150.0, help="circuit arc radius, mm")
     p.add_argument("--straight", type=float, default=500.0, help="circuit straight, mm")
     p.add_argument("--side", type=float, default=500.0, help="UMBmark square side, mm")
     p.add_argument("--strip", type=float, default=500.0, help="linear strip tick spacing, mm")
+    p.add_argument(
+        "--approach", type=float, default=300.0, help="station: T0 to the UMBmark start S, mm"
+    )
 
     p = sub.add_parser("export", help="export a campaign's runs as CSV or JSON")
     p.add_argument("campaign")
@@ -306,14 +311,23 @@ def cmd_measure(args) -> int:
 
 def cmd_tracks(args) -> int:
     from odocal.coordinator.results.track_svg import svg_size_mm, track_svg
+    from odocal.schemas.station import Station
     from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    circuit = Circuit(straight_mm=args.straight, arc_radius_mm=args.arc_radius)
+    try:
+        station = Station(circuit=circuit, approach_mm=args.approach, square_side_mm=args.side)
+    except ValueError as exc:
+        print(f"error: station: {exc}", file=sys.stderr)
+        return 2
     for name, track in (
-        ("circuit", Circuit(straight_mm=args.straight, arc_radius_mm=args.arc_radius)),
+        ("circuit", circuit),
         ("strip", LinearStrip(length_mm=args.strip)),
         ("square", UMBmarkSquare(side_mm=args.side)),
+        ("station", station),
+        ("target", station.target),
     ):
         path = out / f"{name}.svg"
         path.write_text(track_svg(track))

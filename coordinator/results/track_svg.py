@@ -13,6 +13,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 from numpy.typing import NDArray
 
+from odocal.schemas.station import PoseTarget, Station
 from odocal.schemas.tracks import (
     DIRECTIONS,
     ROBOT_RADIUS_MM,
@@ -23,6 +24,7 @@ from odocal.schemas.tracks import (
 )
 
 FloatArray = NDArray[np.float64]
+Drawable = Track | Station | PoseTarget
 
 
 def _line_dims(track: Circuit | LinearStrip) -> str:
@@ -33,8 +35,35 @@ def _line_dims(track: Circuit | LinearStrip) -> str:
     )
 
 
-def legend(track: Track) -> list[str]:
+def _target_lines(target: PoseTarget) -> str:
+    return "; ".join(
+        f"line {k}: {ln.centre_mm:g} mm from S at {ln.angle_deg:g} deg"
+        for k, ln in enumerate(target.lines)
+    )
+
+
+def legend(track: Drawable) -> list[str]:
     """The legend's lines: a title, then the dimensions and how to place the robot."""
+    if isinstance(track, Station):
+        t = track.target
+        return [
+            "odocal hands-off station",
+            f"circuit: straight {track.circuit.straight_mm:g} mm, arc R = "
+            f"{track.circuit.arc_radius_mm:g} mm; approach line T0 to S {track.approach_mm:g} mm",
+            f"UMBmark squares ({track.square_side_mm:g} mm, grey) from S heading left; pose "
+            f"target {t.line_width_mm:g} mm lines, {2 * t.half_span_mm:g} mm across",
+            _target_lines(t) + f"; scale {track.scale:.4f}",
+            "Place the robot once on the CCW start (circle, arrow) of the lower line.",
+        ]
+    if isinstance(track, PoseTarget):
+        return [
+            "odocal pose target",
+            _target_lines(track) + " (at y = 0, from the UMBmark start S)",
+            f"lines {track.line_width_mm:g} mm wide, {2 * track.half_span_mm:g} mm across; "
+            f"scale {track.scale:.4f}",
+            "Lay it with S (cross, circle) on the approach line's end, the arrow along the "
+            "approach, away from the circuit.",
+        ]
     if isinstance(track, Circuit):
         return [
             "odocal calibration circuit",
@@ -60,9 +89,23 @@ def legend(track: Track) -> list[str]:
     ]
 
 
-def labels(track: Track) -> list[tuple[float, float, str]]:
-    """Guide labels ``(x, y, text)`` (track frame, mm): tick ids and start poses, or for the
-    UMBmark square the origin and the two start headings."""
+def labels(track: Drawable) -> list[tuple[float, float, str]]:
+    """Guide labels ``(x, y, text)`` (track frame, mm): tick ids and start poses, for the
+    UMBmark square the origin and the two start headings, for the target S and its lines."""
+    if isinstance(track, PoseTarget):
+        h = track.half_span_mm * track.scale + 4.0
+        out = [(-8.0, -ROBOT_RADIUS_MM - 8.0, "S")]
+        return out + [(ln.centre_mm * track.scale - 3.0, h, f"L{k}")
+                      for k, ln in enumerate(track.lines)]  # fmt: skip
+    if isinstance(track, Station):
+        x, y, _ = track.start_pose()
+        sx = track.umbmark_start()[0]
+        return [
+            (float(x) - 12.0, float(y) - ROBOT_RADIUS_MM - 7.0, "CCW start"),
+            (float(sx) + 4.0, 6.0, "S"),
+            (float(sx) - track.square_side_mm * track.scale + 6.0, -20.0, "CCW square"),
+            (float(sx) - track.square_side_mm * track.scale + 6.0, 16.0, "CW square"),
+        ]
     if isinstance(track, UMBmarkSquare):
         return [(44.0, 8.0, "CCW"), (8.0, 44.0, "CW"), (-60.0, -66.0, "origin (start)")]
     out = []
@@ -78,7 +121,7 @@ def labels(track: Track) -> list[tuple[float, float, str]]:
     return out
 
 
-def svg_size_mm(track: Track, margin_mm: float = 15.0) -> tuple[float, float]:
+def svg_size_mm(track: Drawable, margin_mm: float = 15.0) -> tuple[float, float]:
     """Page size of :func:`track_svg`: the track's bbox plus margins plus the legend band."""
     x0, y0, x1, y1 = track.bbox()
     legend_height = 8.0 + 7 + 5 * (len(legend(track)) - 1) + 6
@@ -104,7 +147,7 @@ def _arc_path(c: FloatArray, r_in: float, r_out: float, a0: float, a1: float) ->
     return " ".join(d) + " Z"
 
 
-def _drawing(track: Track) -> list[str]:
+def _drawing(track: Drawable) -> list[str]:
     """The ink (straights as polygons, arcs as paths), then the grey marks and labels."""
     pieces = track.pieces()
     body = []
@@ -143,7 +186,7 @@ def _legend_block(lines: list[str], x0: float, ty: float, scale: float) -> list[
     return text
 
 
-def track_svg(track: Track, margin_mm: float = 15.0) -> str:
+def track_svg(track: Drawable, margin_mm: float = 15.0) -> str:
     """A 1:1 printable SVG (mm units): black ink, grey guides, legend and a 100 mm check bar.
 
     Print at 100 % (no "fit to page"); the bar must measure 100 mm (scaled by ``scale``).
