@@ -31,8 +31,8 @@ import numpy as np
 
 from benchmarks import Figure, benchmark
 from odocal.coordinator.estimation.pose_fix import CrossingNoise, PoseFixError, fix_pose
-from odocal.schemas import scenario_tables as T
 from odocal.schemas.params import STANDARD_COUNTS_PER_REV, datasheet
+from odocal.schemas.scenario_tables import Noise, Sensors
 from odocal.schemas.station import PoseTarget, sensor_crossings, sensor_offsets
 from odocal.simswarm.detection import EdgeDetector
 from odocal.simswarm.sensors import LineSensors, SensorGeometry, SensorResponse
@@ -42,9 +42,9 @@ TRUE_L_MM = 42.87
 SPEEDS = (30.0, 70.0)
 
 
-def sensor_model(target: PoseTarget) -> tuple[LineSensors, T.Sensors]:
+def sensor_model(target: PoseTarget) -> tuple[LineSensors, Sensors]:
     """The default scenario's sensors over the target's ink (target frame, track 0)."""
-    table, noise = T.Sensors(), T.Noise()
+    table, noise = Sensors(), Noise()
     geometry = SensorGeometry(
         forward_mm=(table.forward_offset_mm,) * 5,
         lateral_mm=tuple(table.spacing_mm),
@@ -138,8 +138,9 @@ def run(quick: bool) -> list[Figure]:
             figures += [
                 Figure("position_rms_mm", "mm", [float(np.sqrt(np.mean(pos**2)))], params, **low),
                 Figure("heading_rms_deg", "deg", [float(np.sqrt(np.mean(head**2)))], params, **low),
-                Figure("coverage95", "fraction", [float(np.mean(np.array(r["d2"]) <= 7.815))],
-                       params),  # fmt: skip
+                Figure(
+                    "coverage95", "fraction", [float(np.mean(np.array(r["d2"]) <= 7.815))], params
+                ),  # fmt: skip
                 Figure("position_worst_mm", "mm", [float(pos.max())], params, **low),
                 Figure("heading_worst_deg", "deg", [float(head.max())], params, **low),
                 Figure("stated_position_sd_mm", "mm", [float(np.median(r["sd"]))], params, **low),

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from cobs import cobs
 
-from odocal.schemas import scenario_tables as T
+from odocal.schemas.scenario_tables import Sensors
 from odocal.schemas.serial_protocol import MAX_FRAME_BYTES, crc16
 from odocal.schemas.station import (
     Crossing,
@@ -24,7 +24,7 @@ from odocal.schemas.tracks import Circuit
 
 #: the scenario's sensors and the simulator's other estimate (26/40 mm forward, ±33/±11 lateral)
 GEOMETRIES = {
-    "scenario": sensor_offsets(T.Sensors()),
+    "scenario": sensor_offsets(Sensors()),
     "board": np.array([[26, 33], [40, 11], [40, 0], [40, -11], [26, -33]], float),
 }
 RADIUS_MM = 4.0  # the larger footprint of the two
@@ -53,7 +53,9 @@ def test_target_fits_in_leg_one_past_the_200_mm_margin() -> None:
     lo, hi = target.ink_extent()
     assert lo[0] >= 200 + 46 and hi[-1] <= 500
     assert (lo[1:] - hi[:-1] >= 15.0).all()  # paper between lines: the detector re-arms
-    np.testing.assert_allclose(target.leading_edges(), [270.5, 380 * math.cos(math.radians(8.5)) - 9.5, 470.5])
+    np.testing.assert_allclose(
+        target.leading_edges(), [270.5, 380 * math.cos(math.radians(8.5)) - 9.5, 470.5]
+    )
     np.testing.assert_allclose(np.hypot(*target.normals().T), 1.0)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from odocal.coordinator.results.track_svg import svg_size_mm, track_svg
+from odocal.schemas.station import PoseTarget, Station
 from odocal.schemas.tracks import Circuit, LinearStrip, Track, UMBmarkSquare
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
@@ -116,3 +117,57 @@ def test_svg_bytes_are_stable(track: Track, default: str, narrow: str) -> None:
 
     assert digest(track_svg(track)) == default
     assert digest(track_svg(track, margin_mm=5.0)) == narrow
+
+
+STATION_DRAWINGS = [Station(), Station().target, Station(approach_mm=400.0, square_side_mm=600.0)]
+
+
+@pytest.mark.parametrize("drawing", STATION_DRAWINGS, ids=lambda d: type(d).__name__)
+def test_station_and_target_svg_are_1_to_1_with_every_piece(drawing: Station | PoseTarget) -> None:
+    root = ET.fromstring(track_svg(drawing))
+    w, h = (float(root.attrib[k].removesuffix("mm")) for k in ("width", "height"))
+    vb = [float(v) for v in root.attrib["viewBox"].split()]
+    assert vb[2:] == pytest.approx([w, h]) and (w, h) == pytest.approx(svg_size_mm(drawing))
+    ink = drawing.pieces()
+    shapes = list(root.iter(f"{SVG_NS}polygon")) + list(root.iter(f"{SVG_NS}path"))
+    assert len(shapes) == len(ink.centre) + len(ink.arc_centre)
+    texts = [t.text or "" for t in root.iter(f"{SVG_NS}text")]
+    assert any("odocal" in t for t in texts) and "S" in texts
+    assert any("line 1: 380 mm from S at 8.5 deg" in t for t in texts)
+    # the target's lines as printed: polygons whose svg x spans the design (target frame, or
+    # the station frame's -x from S)
+    polys = [np.array([p.split(",") for p in g.attrib["points"].split()], float)
+             for g in root.iter(f"{SVG_NS}polygon")]  # fmt: skip
+    for poly in polys:
+        assert (poly[:, 0] >= vb[0]).all() and (poly[:, 0] <= vb[0] + vb[2]).all()
+        assert (poly[:, 1] >= vb[1]).all() and (poly[:, 1] <= vb[1] + vb[3]).all()
+    target = drawing if isinstance(drawing, PoseTarget) else drawing.target
+    spans = [float(np.ptp(p[:, 1])) for p in polys]  # the lines across: 880 mm
+    assert sum(abs(s - 2 * target.half_span_mm) < 1e-3 for s in spans) == 2
+
+
+def test_tracks_command_writes_station_and_target(tmp_path) -> None:
+    from odocal.coordinator.cli import main
+
+    assert main(["tracks", str(tmp_path)]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["circuit.svg", "square.svg", "station.svg", "strip.svg", "target.svg"]
+    assert (tmp_path / "target.svg").read_text() == track_svg(Station().target)
+    assert main(["tracks", str(tmp_path / "bad"), "--approach", "150"]) == 2
+
+
+STATION_GOLDEN = [
+    (Station(), "a4197c31fd6eaab6b8ec62776430664d", "fc34af175362fd3e70703cf3586ac91e"),
+    (PoseTarget(), "173ad7cb4e62b3a82d64e5f3ff6ce652", "a92dd7ca4d845ee3bd2e7dc20489c371"),
+]
+
+
+@pytest.mark.parametrize(
+    ("drawing", "default", "narrow"), STATION_GOLDEN, ids=lambda v: str(v)[:24]
+)
+def test_station_svg_bytes_are_stable(drawing, default: str, narrow: str) -> None:
+    def digest(svg: str) -> str:
+        return hashlib.sha256(svg.encode()).hexdigest()[:32]
+
+    assert digest(track_svg(drawing)) == default
+    assert digest(track_svg(drawing, margin_mm=5.0)) == narrow
