@@ -20,12 +20,12 @@ Between robots (one dimension)
     size η² for the ANOVAs and Cohen's d per pair. From estimators that report an uncertainty
     (the joint one), :func:`compare_estimates` does pairwise two-tailed z-tests of the
     difference with the reported standard errors, Holm-corrected.
-Fleet defaults and outliers
-    The fleet median of every wheel radius and of L as recommended new defaults; outliers by
-    the robust z :math:`z = 0.6745 (x - \tilde x)/\mathrm{MAD}`, flagged when |z| > 3.5
-    (Iglewicz & Hoaglin). When MAD = 0 (over half the values equal) the scale falls back to
-    the mean absolute deviation, :math:`z = (x - \tilde x)/(1.253314\,\mathrm{MeanAD})`;
-    when that is 0 too all values are equal and every z is 0.
+Multiplicity
+    :func:`holm` (Holm's step-down, family-wise error) within one robot's family of tests;
+    :func:`benjamini_hochberg` (false-discovery rate, q-values) across the fleet's robots for
+    one headline test. Fleet defaults and outliers: :mod:`~odocal.coordinator.estimation.fleet`.
+The CW/CCW centroid separation with its interval (the answer the clustering test only
+hints at) is :mod:`~odocal.coordinator.estimation.separation`'s.
 """
 
 from __future__ import annotations
@@ -172,16 +172,42 @@ def umbmark_tests(
 
 
 def holm(p_values: ArrayLike) -> np.ndarray:
-    """Holm's step-down adjusted p-values (monotone, capped at 1)."""
+    r"""Holm's step-down adjusted p-values (monotone, capped at 1).
+
+    With the m finite p-values sorted, :math:`p_{(1)} \le \dots \le p_{(m)}`,
+    :math:`\tilde p_{(k)} = \max_{j \le k} \min(1, (m - j + 1)\,p_{(j)})`; rejecting every
+    :math:`\tilde p \le \alpha` keeps the family-wise error at α under any dependence. A NaN
+    p-value (a test that could not be computed) stays NaN and is not counted in m.
+    """
     p = _arr(p_values)
-    m = p.size
-    order = np.argsort(p)
-    adj = np.empty(m)
+    adj = np.full(p.size, math.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    m = ok.size
     running = 0.0
-    for rank, i in enumerate(order):
+    for rank, i in enumerate(ok[np.argsort(p[ok])]):
         running = max(running, (m - rank) * p[i])
         adj[i] = min(1.0, running)
     return adj
+
+
+def benjamini_hochberg(p_values: ArrayLike) -> np.ndarray:
+    r"""Benjamini–Hochberg q-values (step-up, monotone, capped at 1).
+
+    With the m finite p-values sorted, :math:`q_{(k)} = \min_{j \ge k} \min(1, m\,p_{(j)}/j)`;
+    declaring every :math:`q \le \alpha` keeps the expected share of false discoveries among
+    them at most α (independent or positively dependent tests, as separate robots' tests are).
+    NaN stays NaN and is not counted in m.
+    """
+    p = _arr(p_values)
+    q = np.full(p.size, math.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    if ok.size == 0:
+        return q
+    order = ok[np.argsort(p[ok])]
+    m = ok.size
+    scaled = p[order] * m / np.arange(1, m + 1)
+    q[order] = np.minimum(1.0, np.minimum.accumulate(scaled[::-1])[::-1])
+    return q
 
 
 def hotelling_t2(a: ArrayLike, b: ArrayLike, *, name: str) -> TestResult:
