@@ -345,8 +345,10 @@ def joint_estimate(
     DimensionEstimate
         Estimator ``joint``; ``info`` carries ``chi2``, ``dof``, ``reduced_chi2``,
         ``fit_p_value`` (χ² upper tail: small means the noise model does not fit),
-        ``cov_scale``, ``nfev`` and per data type ``chi2_<type>``, ``n_<type>``,
-        ``scale_<type>``.
+        ``cov_scale``, ``nfev``, per data type ``chi2_<type>``, ``n_<type>``,
+        ``scale_<type>`` and the stated model's fit before re-weighting ``chi2_stated_<type>``,
+        ``dof_<type>``, ``p_<type>`` (and over all data ``chi2_stated``, ``p_stated``; see
+        :func:`_block_info`).
     """
     noise = noise or NoiseModel()
     prob = JointProblem(campaign, noise)
@@ -428,11 +430,31 @@ def _covariance_factor(mode: str, reduced_chi2: float, dof: int) -> float:
 
 
 def _block_info(prob: JointProblem, p: FloatArray) -> dict[str, float]:
-    """``chi2_<type>``, ``n_<type>`` and ``scale_<type>`` of every data type at p."""
+    r"""Per data type g at p: ``chi2_<g>``, ``n_<g>``, ``scale_<g>`` (after re-weighting), and
+    the fit of the *stated* noise model before any re-weighting, ``chi2_stated_<g>``
+    :math:`= f_g\chi^2_g` (the re-weighted block's variance is :math:`f_g` times the stated
+    one), ``dof_<g>`` :math:`= n_g(1 - 3/N)` (the block's share of the 3 fitted parameters;
+    exactly :math:`n - 3` for a single block) and ``p_<g>``, the upper tail of
+    :math:`\chi^2_{\nu_g}`: small means that data type is noisier than the model states. The
+    whole fit under the stated model: ``chi2_stated``, ``p_stated`` (ν = N − 3)."""
     chi2 = prob.block_chi2(p)
     names = [b.name for b in prob.blocks]
-    return (
-        {f"chi2_{name}": c for name, (c, _) in zip(names, chi2, strict=True)}
-        | {f"n_{name}": float(n) for name, (_, n) in zip(names, chi2, strict=True)}
-        | {f"scale_{name}": float(f) for name, f in zip(names, prob.block_scale, strict=True)}
-    )
+    n_all = sum(n for _, n in chi2)
+    out: dict[str, float] = {}
+    stated_total = 0.0
+    for name, (c, n), f in zip(names, chi2, prob.block_scale, strict=True):
+        stated = float(c * f)
+        dof = n * (1 - 3 / n_all)
+        stated_total += stated
+        out |= {
+            f"chi2_{name}": c,
+            f"n_{name}": float(n),
+            f"scale_{name}": float(f),
+            f"chi2_stated_{name}": stated,
+            f"dof_{name}": dof,
+            f"p_{name}": float(stats.chi2.sf(stated, dof)) if dof > 0 else math.nan,
+        }
+    dof_all = n_all - 3
+    out["chi2_stated"] = stated_total
+    out["p_stated"] = float(stats.chi2.sf(stated_total, dof_all)) if dof_all > 0 else math.nan
+    return out

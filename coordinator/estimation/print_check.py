@@ -93,7 +93,7 @@ def robot_ratio(
     if strip_mm <= 0 or track_scale <= 0:
         raise ValueError("print check: strip length and track scale must be positive")
     rel = 1.0 + float(np.mean(data.linear_errors_mm)) / strip_mm
-    return rel / track_scale * data.seed_mean_radius_mm / data.applied_mean_radius_mm
+    return float(rel / track_scale * data.seed_mean_radius_mm / data.applied_mean_radius_mm)
 
 
 def _advice(value: float, ci: tuple[float, float], strip_mm: float) -> str:

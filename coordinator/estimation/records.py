@@ -403,6 +403,29 @@ class DimensionEstimate(msgspec.Struct, **_FROZEN):
         return tuple(lo <= t <= hi for (lo, hi), t in zip(self.ci95, truth, strict=True))  # type: ignore[return-value]
 
 
+def _quantile_975(nu: float) -> float:
+    """The two-sided 95 % quantile with ν degrees of freedom (module doc of make_estimate)."""
+    if math.isinf(nu) and nu > 0:
+        return float(stats.norm.ppf(0.975))
+    if not nu > 0:  # NaN or non-positive: no interval
+        return math.nan
+    return float(stats.t.ppf(0.975, nu))
+
+
+def satterthwaite_dof(variances: object, dofs: object) -> float:
+    r"""Welch–Satterthwaite degrees of freedom of a sum of independent variance estimates,
+    :math:`\nu = (\sum_k v_k)^2 / \sum_k (v_k^2/\nu_k)` (a term with ν_k = ∞ is known and
+    adds nothing to the denominator); ∞ when every term is known, NaN when the sum is 0."""
+    v = np.asarray(variances, dtype=float).ravel()
+    nu = np.asarray(dofs, dtype=float).ravel()
+    total = float(v.sum())
+    if not total > 0:
+        return math.nan
+    finite = np.isfinite(nu)
+    denom = float(np.sum(v[finite] ** 2 / nu[finite]))
+    return math.inf if denom == 0 else total**2 / denom
+
+
 def make_estimate(
     estimator: str,
     values: object,
@@ -416,17 +439,17 @@ def make_estimate(
 ) -> DimensionEstimate:
     r"""Build a :class:`DimensionEstimate` from values and a covariance.
 
-    Intervals are :math:`\hat p_j \pm t_{0.975,\nu}\,\mathrm{se}_j` with ν = ``dof`` (normal
-    quantile 1.96 when infinite), or per parameter ν from ``ci_dof``.
+    Intervals are :math:`\hat p_j \pm t_{0.975,\nu}\,\mathrm{se}_j` with ν = ``dof``, or per
+    parameter ν from ``ci_dof``: Student's t wherever ν is finite (t_{0.975} = 2.26 at ν = 9,
+    the seed's ten runs, against the normal 1.96), the normal quantile only for ν = ∞, and
+    no interval (NaN) when ν is NaN or not positive (a standard error without degrees of
+    freedom, e.g. from one run).
     """
     v = np.asarray(values, dtype=float).reshape(3)
     c = np.asarray(cov, dtype=float).reshape(3, 3)
     se = np.sqrt(np.clip(np.diag(c), 0.0, None))
     nus = ci_dof if ci_dof is not None else (dof, dof, dof)
-    q = [
-        float(stats.norm.ppf(0.975)) if not math.isfinite(nu) else float(stats.t.ppf(0.975, nu))
-        for nu in nus
-    ]
+    q = [_quantile_975(nu) for nu in nus]
     ci = tuple((float(v[j] - q[j] * se[j]), float(v[j] + q[j] * se[j])) for j in range(3))
     return DimensionEstimate(
         estimator=estimator,

@@ -113,10 +113,10 @@ def centroid_separation(a_xy: ArrayLike, b_xy: ArrayLike, *, level: float = 0.95
     d = a.mean(axis=0) - b.mean(axis=0)
     vk = [np.cov(x.T, ddof=1) / x.shape[0] for x in (a, b)]
     v = vk[0] + vk[1]
-    try:
-        chol = np.linalg.cholesky(v)
-    except np.linalg.LinAlgError:
-        raise ValueError("centroid_separation: the points do not span two dimensions") from None
+    eig = np.linalg.eigvalsh(v)
+    if not eig[0] > 1e-12 * max(float(eig[-1]), 0.0):
+        raise ValueError("centroid_separation: the points do not span two dimensions")
+    chol = np.linalg.cholesky(v)
     vinv = np.linalg.inv(v)
     shares = [vk_ @ vinv for vk_ in vk]  # V_k V^-1
     denom = sum(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import msgspec
 import numpy as np
 import pytest
+from scipy import stats
 
 from odocal.coordinator.estimation import synthetic
 from odocal.coordinator.estimation.joint import JointProblem, joint_estimate
@@ -172,3 +173,37 @@ def test_coverage_and_accuracy_over_many_seeds():
     assert np.all(np.abs(cov - 0.95) < 0.02), cov
     ratio = rms["seed"] / rms["joint"]
     assert np.all(ratio[:2] > 1.25) and ratio[2] > 3.0, ratio
+
+
+def test_block_fit_before_reweighting_names_the_data_type_that_does_not_fit():
+    scrubby = NoiseModel(spot_turn_heading_sd_rad=np.radians(1.2))
+    camp = synthetic.campaign(np.random.default_rng(4), TRUTH, noise=scrubby)
+    info = joint_estimate(camp, noise=NOISE, scale="groups").info
+    n_all = info["n_circuit"] + info["n_linear"] + info["n_umbmark"]
+    for g in ("circuit", "linear", "umbmark"):
+        assert info[f"chi2_stated_{g}"] == pytest.approx(info[f"chi2_{g}"] * info[f"scale_{g}"])
+        assert info[f"dof_{g}"] == pytest.approx(info[f"n_{g}"] * (1 - 3 / n_all))
+        assert info[f"p_{g}"] == pytest.approx(
+            stats.chi2.sf(info[f"chi2_stated_{g}"], info[f"dof_{g}"])
+        )
+    assert info["p_umbmark"] < 1e-4 and info["p_circuit"] > 1e-3 and info["p_linear"] > 1e-3
+    stated = sum(info[f"chi2_stated_{g}"] for g in ("circuit", "linear", "umbmark"))
+    assert info["chi2_stated"] == pytest.approx(stated)
+    assert info["p_stated"] == pytest.approx(stats.chi2.sf(stated, n_all - 3))
+
+
+def test_block_p_values_are_uniform_when_the_data_follow_the_stated_model():
+    p = np.array(
+        [
+            [
+                joint_estimate(synthetic.campaign(np.random.default_rng(900 + k), TRUTH)).info[
+                    f"p_{g}"
+                ]
+                for g in ("circuit", "linear", "umbmark")
+            ]
+            for k in range(24)
+        ]
+    )
+    # 72 p-values from the stated model: none tiny, and spread over (0, 1) like uniform ones
+    assert p.min() > 1e-3
+    assert stats.kstest(p.ravel(), "uniform").pvalue > 0.01

@@ -142,3 +142,31 @@ def test_compare_estimates_uses_the_reported_uncertainty():
     }
     assert res["a vs c"].p_value < 1e-4 and res["a vs b"].p_value > 0.01
     assert res["a vs c"].detail["difference_mm"] == pytest.approx(a.values[2] - c.values[2])
+
+
+def test_holm_leaves_a_test_that_could_not_be_computed_out_of_the_family():
+    adj = statistics.holm([0.01, math.nan, 0.04])
+    assert math.isnan(adj[1])
+    np.testing.assert_allclose(adj[[0, 2]], [0.02, 0.04])
+
+
+def test_benjamini_hochberg_matches_scipy_and_is_less_strict_than_holm():
+    rng = np.random.default_rng(17)
+    p = np.concatenate([rng.uniform(0, 1, 20), rng.uniform(0, 1e-3, 5)])
+    q = statistics.benjamini_hochberg(p)
+    np.testing.assert_allclose(q, stats.false_discovery_control(p, method="bh"))
+    assert np.all(q <= statistics.holm(p) + 1e-15) and np.all(q >= p - 1e-15)
+    np.testing.assert_allclose(statistics.benjamini_hochberg([0.01, 0.02, 0.5]), [0.03, 0.03, 0.5])
+    q_nan = statistics.benjamini_hochberg([0.01, math.nan, 0.02])
+    assert math.isnan(q_nan[1]) and q_nan[0] == pytest.approx(0.02)
+    assert np.isnan(statistics.benjamini_hochberg([math.nan])).all()
+
+
+def test_benjamini_hochberg_keeps_the_false_discovery_rate():
+    rng = np.random.default_rng(18)
+    fdp = []
+    for _ in range(400):  # 20 robots: 15 where calibration did nothing, 5 where it worked
+        p = np.concatenate([rng.uniform(0, 1, 15), stats.norm.sf(rng.normal(3.0, 1.0, 5))])
+        found = statistics.benjamini_hochberg(p) <= 0.05
+        fdp.append(found[:15].sum() / max(1, found.sum()))
+    assert np.mean(fdp) <= 0.05 * 15 / 20 + 0.02  # BH: FDR = α·m0/m for independent tests
