@@ -1,8 +1,14 @@
 """``results.json``: one robot's phases and tests, the fleet section, the whole document.
 
-Pure functions on stored runs and estimates; :func:`campaign_results` reads them from the
+Pure functions on stored runs and estimates; ``results.from_store`` reads them from the
 store. UMBmark end errors are reported ``[x_mm, y_mm, theta_deg]`` *as measured* (the robot's
 start frame).
+
+Multiplicity, stated in the document. Every test of a robot carries its raw ``p`` and
+``p_adjusted`` by Holm's step-down method within that robot's family (all its tests:
+``adjustment`` says how many); the headline before/after tests (:data:`HEADLINE_TESTS`, the
+seed's paired tests) also carry ``q_fleet``, Benjamini–Hochberg q-values across the fleet's
+robots (``fleet_adjustment``), and ``fleet.multiplicity`` states both rules.
 """
 
 from __future__ import annotations
@@ -18,10 +24,15 @@ import numpy as np
 from odocal.coordinator.estimation import statistics, umbmark
 from odocal.coordinator.estimation.fleet import FleetPrior, RobotDimensions, assess_fleet
 from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
+from odocal.coordinator.estimation.print_check import PrintCheckInput, strip_over_circuit
 from odocal.coordinator.estimation.records import PARAM_NAMES, DimensionEstimate, RobotRuns
+from odocal.coordinator.estimation.separation import centroid_separation
 from odocal.schemas.params import RobotParams
 
 RESULTS_SCHEMA = "odocal.CampaignResults/1"
+#: the before/after tests adjusted across the fleet's robots (Benjamini–Hochberg)
+HEADLINE_TESTS = ("linear_abs_error", "return_error", "orientation_error")
+PHASE_LABELS = ("baseline", "calibrated")
 
 
 def _test_dict(t: statistics.TestResult) -> dict:
@@ -32,6 +43,7 @@ def _test_dict(t: statistics.TestResult) -> dict:
         "n": t.n,
         "assumption": t.assumption,
         "alternative": t.alternative,
+        "df": list(t.df),
     }
     if t.effect_size is not None:
         d["effect_size"] = {t.effect_size_name: t.effect_size}
@@ -61,7 +73,8 @@ def phase_summary(runs: Sequence[StoredRun], phase: str) -> tuple[dict, RobotRun
 
 
 def robot_tests(base: RobotRuns, post: RobotRuns, base_phase: dict, post_phase: dict) -> dict:
-    """The seed's tests for one robot (and Welch's), keyed by a short name."""
+    """The seed's tests for one robot (and Welch's), keyed by a short name; each with its raw
+    ``p`` and its Holm-adjusted ``p_adjusted`` within the robot's family of tests."""
     tests: dict[str, dict] = {}
     b, a = base_phase["linear_error_mm"], post_phase["linear_error_mm"]
     if len(b) > 1 and len(a) > 1:
@@ -71,12 +84,53 @@ def robot_tests(base: RobotRuns, post: RobotRuns, base_phase: dict, post_phase: 
         for t in statistics.umbmark_tests(base.umbmarks, post.umbmarks):
             key = ("orientation" if "orientation" in t.name else "return") + "_error"
             tests[key + ("" if "paired" in t.name else "_welch")] = _test_dict(t)
-    for label, phase in (("baseline", base_phase), ("calibrated", post_phase)):
+    for label, phase in zip(PHASE_LABELS, (base_phase, post_phase), strict=True):
         cw, ccw = phase["umbmark"]["cw"], phase["umbmark"]["ccw"]
         if len(cw) >= 2 and len(ccw) >= 2:
             ht = statistics.cw_ccw_clustering(np.asarray(cw)[:, :2], np.asarray(ccw)[:, :2])[0]
             tests[f"cw_ccw_clustering_{label}"] = _test_dict(ht)
-    return tests
+    return holm_within_robot(tests)
+
+
+def holm_within_robot(tests: Mapping[str, dict]) -> dict[str, dict]:
+    """``p_adjusted`` (Holm over the robot's tests with a finite p) and ``adjustment``."""
+    names = list(tests)
+    adj = statistics.holm([_p(tests[n]) for n in names]) if names else np.array([])
+    m = int(np.isfinite(adj).sum())
+    return {
+        n: {
+            **tests[n],
+            "p_adjusted": _finite(float(q)),
+            "adjustment": f"holm within robot ({m} tests)",
+        }
+        for n, q in zip(names, adj, strict=True)
+    }
+
+
+def _p(test: Mapping) -> float:
+    p = test.get("p")
+    return float(p) if p is not None else math.nan
+
+
+def cw_ccw_separation(phase: Mapping) -> dict | None:
+    """The CW − CCW centroid separation of one phase's UMBmark end points (mm), with its 95 %
+    interval (:mod:`~odocal.coordinator.estimation.separation`); None without enough points."""
+    umb = phase.get("umbmark") or {}
+    cw, ccw = (np.asarray(umb.get(d) or [], float).reshape(-1, 3)[:, :2] for d in ("cw", "ccw"))
+    try:
+        s = centroid_separation(cw, ccw)
+    except ValueError:
+        return None
+    return {
+        "value_mm": s.value_mm,
+        "se_mm": s.se_mm,
+        "ci95_mm": list(s.ci95_mm),
+        "dof": s.dof,
+        "p": s.p_value,
+        "difference_mm": list(s.difference_mm),
+        "n": list(s.groups),
+        "method": s.method,
+    }
 
 
 def fleet_section(
@@ -167,23 +221,113 @@ def estimate_from_dict(name: str, d: Mapping) -> DimensionEstimate:
 
 
 def results_document(
-    campaign_id: str, fleet: str, robots: Mapping[str, dict], fleet_part: dict
+    campaign_id: str,
+    fleet: str,
+    robots: Mapping[str, dict],
+    fleet_part: dict,
+    *,
+    strip_mm: float = 500.0,
+    track_scale: float = 1.0,
 ) -> dict:
     """The whole ``results.json`` (schema :data:`RESULTS_SCHEMA`).
 
     The issue's illustration has a top-level ``"fleet"`` key twice (the fleet's name, then the
     fleet statistics); a JSON reader keeps the last, so ``"fleet"`` is the statistics object
     here, with the name inside it (``fleet.name``) and beside it as ``fleet_name``.
+
+    Added across robots: each robot's ``cw_ccw_separation`` per phase, the headline tests'
+    ``q_fleet`` (:func:`fleet_q_values`), ``fleet.print_check`` (:func:`print_check_section`;
+    ``strip_mm`` the strip's nominal length, ``track_scale`` the campaign's ``--track-scale``)
+    and ``fleet.multiplicity``.
     """
+    entries = {rid: _with_separation(r) for rid, r in robots.items()}
+    entries = fleet_q_values(entries)
+    extra = {
+        "print_check": print_check_section(entries, strip_mm=strip_mm, track_scale=track_scale),
+        "multiplicity": multiplicity_statement(len(entries)),
+    }
     return msgspec.to_builtins(
         {
             "schema": RESULTS_SCHEMA,
             "campaign": campaign_id,
             "fleet_name": fleet,
-            "robots": dict(robots),
-            "fleet": {"name": fleet, **fleet_part},
+            "robots": entries,
+            "fleet": {"name": fleet, **fleet_part, **extra},
         }
     )
+
+
+def _with_separation(robot: Mapping) -> dict:
+    phases = robot.get("phases")
+    if not isinstance(phases, Mapping):
+        return dict(robot)
+    sep = {label: cw_ccw_separation(phases.get(label) or {}) for label in PHASE_LABELS}
+    return {**robot, "cw_ccw_separation": sep}
+
+
+def fleet_q_values(robots: Mapping[str, dict]) -> dict[str, dict]:
+    """Benjamini–Hochberg q-values across the robots for each of :data:`HEADLINE_TESTS`
+    (``q_fleet``, ``fleet_adjustment``), on the robots' raw p-values."""
+    out = {rid: {**r, "tests": dict(r.get("tests") or {})} for rid, r in robots.items()}
+    for key in HEADLINE_TESTS:
+        have = [rid for rid, r in out.items() if key in r["tests"]]
+        if not have:
+            continue
+        q = statistics.benjamini_hochberg([_p(out[rid]["tests"][key]) for rid in have])
+        m = int(np.isfinite(q).sum())
+        for rid, qv in zip(have, q, strict=True):
+            out[rid]["tests"][key] = {
+                **out[rid]["tests"][key],
+                "q_fleet": _finite(float(qv)),
+                "fleet_adjustment": f"benjamini-hochberg across robots ({m} robots)",
+            }
+    return out
+
+
+def multiplicity_statement(n_robots: int) -> dict:
+    """How the document's p-values are adjusted (results.json ``fleet.multiplicity``)."""
+    return {
+        "within_robot": "holm",
+        "within_robot_note": "p_adjusted: Holm's step-down over all of a robot's tests "
+        "(family-wise error 5 % per robot); p is the raw value",
+        "across_robots": "benjamini-hochberg",
+        "across_robots_tests": list(HEADLINE_TESTS),
+        "across_robots_note": f"q_fleet: Benjamini–Hochberg q-values over the {n_robots} "
+        "robots' raw p of each headline test (expected share of false 'it improved' findings "
+        "among those with q <= 0.05 at most 5 %)",
+    }
+
+
+def print_check_section(
+    robots: Mapping[str, Mapping], *, strip_mm: float = 500.0, track_scale: float = 1.0
+) -> dict:
+    """``{"strip_over_circuit": {value, se, ci95, n_robots, advice, ...}}`` from every robot
+    with post-calibration linear tests, a seed estimate and applied radii
+    (:mod:`~odocal.coordinator.estimation.print_check`)."""
+    check = strip_over_circuit(
+        print_check_inputs(robots), strip_mm=strip_mm, track_scale=track_scale
+    )
+    return {"strip_over_circuit": msgspec.to_builtins(check)}
+
+
+def print_check_inputs(robots: Mapping[str, Mapping]) -> dict[str, PrintCheckInput]:
+    """Each calibrated robot's print-check input from its results.json entry: the
+    ``calibrated`` phase's ``linear_error_mm``, the ``seed`` estimate's radii, the ``applied``
+    radii. Robots missing any of them are left out."""
+    keys = ("wheel_radius_left_mm", "wheel_radius_right_mm")
+    out = {}
+    for rid, r in robots.items():
+        errs = ((r.get("phases") or {}).get("calibrated") or {}).get("linear_error_mm") or []
+        seed = (r.get("estimates") or {}).get("seed") or {}
+        applied = r.get("applied") or {}
+        if not errs or not all(k in seed and applied.get(k) is not None for k in keys):
+            continue
+        out[rid] = PrintCheckInput(
+            linear_errors_mm=tuple(float(e) for e in errs),
+            seed_mean_radius_mm=0.5 * sum(float(seed[k]["value"]) for k in keys),
+            applied_mean_radius_mm=0.5 * sum(float(applied[k]) for k in keys),
+        )
+    return out
 
 
 def json_clean(obj: object) -> object:
