@@ -19,6 +19,7 @@ import rerun as rr
 
 from odocal.coordinator.recording.blueprint import PHASES, Entities
 from odocal.coordinator.results.fleet_text import fleet_markdown
+from odocal.coordinator.results.statistics_text import appendix_markdown, statistics_markdown
 
 PARAMS = ("wheel_radius_left_mm", "wheel_radius_right_mm", "half_wheelbase_mm")
 SHORT = {"wheel_radius_left_mm": "R_l", "wheel_radius_right_mm": "R_r", "half_wheelbase_mm": "L"}
@@ -174,26 +175,15 @@ def _dimensions(robots: Mapping[str, Any]) -> str:
 
 
 def _statistics(results: Mapping[str, Any]) -> str:
-    rows = []
-    fleet = _fleet_stats(results)
-    sources = [
-        (rid, (results["robots"][rid].get("tests") or {})) for rid in sorted(results["robots"])
-    ]
-    for who, tests in [*sources, ("fleet", fleet.get("tests") or {})]:
-        for name, t in sorted(tests.items()):
-            rows.append(
-                [
-                    who,
-                    name,
-                    t.get("test", ""),
-                    _f(t.get("statistic")),
-                    _f(t.get("p")),
-                    t.get("n", "–"),
-                    t.get("assumption", ""),
-                ]
-            )
-    head = ["robot", "quantity", "test", "statistic", "p", "n", "assumption"]
-    return "## Statistics\n\n" + (_table(head, rows) if rows else "No tests in the results.")
+    """The report's statistics: the compact per-robot table, the print check, then every
+    test with its raw, Holm-adjusted and Benjamini–Hochberg p (the report's appendix)."""
+    robots, fleet = results["robots"], _fleet_stats(results)
+    has_tests = any(r.get("tests") for r in robots.values()) or fleet.get("tests")
+    if not has_tests:
+        return "## Statistics\n\nNo tests in the results."
+    lines = ["## Statistics", "", *statistics_markdown(robots, fleet)]
+    lines += ["", "### Every test", "", *appendix_markdown(robots, fleet)]
+    return "\n".join(lines)
 
 
 def _outliers(results: Mapping[str, Any]) -> str:

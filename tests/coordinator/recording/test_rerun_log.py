@@ -219,6 +219,8 @@ def test_results_tracks_and_blueprint_exist(saved):
     assert "3 robots: outliers judged" in text("/results/outliers")
     assert "Fleet `default`, 3 robots" in text("/results/summary")
     assert "paired t, one-tailed" in text("/results/statistics")
+    assert "| p (Holm, robot) | q (BH, fleet) |" in text("/results/statistics")
+    assert "CW/CCW separation after (mm) [95 % CI] |" in text("/results/statistics")
     assert "| A | joint | 16.200 ± 0.010 [16.180, 16.220]" in text("/results/dimensions")
     (bp,) = reader.blueprints()
     bp_paths = reader.store(store=bp).schema().entity_paths()
