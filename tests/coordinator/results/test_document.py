@@ -99,8 +99,13 @@ def test_print_check_in_the_document_and_the_report(tmp_path):
     assert pc["value"] == pytest.approx(1.004, abs=1e-3) and pc["se"] > 0
     assert not pc["consistent"] and "--track-scale" in pc["advice"]
     text = write_report(off, tmp_path).read_text()
-    for needle in ("**Print check**", "--track-scale", "## Appendix: every test",
-                   "| p (Holm, robot) | q (BH, fleet) |", "CW/CCW separation after (mm)"):  # fmt: skip
+    for needle in (
+        "**Print check**",
+        "--track-scale",
+        "## Appendix: every test",
+        "| p (Holm, robot) | q (BH, fleet) |",
+        "CW/CCW separation after (mm)",
+    ):
         assert needle in text
     same = _document(1.0, n=3, seed=4)["fleet"]["print_check"]["strip_over_circuit"]
     assert same["consistent"] and same["advice"] is None
