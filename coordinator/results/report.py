@@ -24,6 +24,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from odocal.coordinator.results.fleet_text import fleet_markdown  # noqa: E402
+from odocal.coordinator.results.statistics_text import (  # noqa: E402
+    appendix_markdown,
+    statistics_markdown,
+)
 
 PARAMS = ("wheel_radius_left_mm", "wheel_radius_right_mm", "half_wheelbase_mm")
 LABELS = {
@@ -181,6 +185,7 @@ def _markdown(results: dict) -> str:
     out += _umbmark_section(robots)
     out += _statistics_section(robots, results.get("fleet", {}))
     out += _fleet_section(results.get("fleet", {}))
+    out += _appendix_section(robots, results.get("fleet", {}))
     return "\n".join(out) + "\n"
 
 
@@ -263,21 +268,14 @@ def _umbmark_section(robots: dict) -> list[str]:
     return out
 
 
-def _test_row(who: str, name: str, t: dict) -> str:
-    return (
-        f"| {who} | {name}: {t.get('test', '')} | {_fmt(t.get('statistic'))} | "
-        f"{_fmt(t.get('p'))} | {t.get('n', '–')} | {t.get('assumption', '')} |"
-    )
-
-
 def _statistics_section(robots: dict, fleet: dict) -> list[str]:
-    """Every robot's hypothesis tests, then the fleet's."""
-    out = ["", "## Statistics", "", "| robot | test | statistic | p | n | assumption |"]
-    out += ["|---|---|---|---|---|---|"]
-    for rid in sorted(robots):
-        out += [_test_row(rid, n, t) for n, t in sorted(robots[rid].get("tests", {}).items())]
-    out += [_test_row("fleet", n, t) for n, t in sorted(fleet.get("tests", {}).items())]
-    return out
+    """The compact per-robot table, the print check and how p-values are adjusted."""
+    return ["", "## Statistics", "", *statistics_markdown(robots, fleet)]
+
+
+def _appendix_section(robots: dict, fleet: dict) -> list[str]:
+    """Every test of every robot and of the fleet, raw and adjusted p side by side."""
+    return ["", "## Appendix: every test", "", *appendix_markdown(robots, fleet)]
 
 
 def _fleet_section(fleet: dict) -> list[str]:
