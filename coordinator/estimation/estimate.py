@@ -14,6 +14,7 @@ from odocal.coordinator.estimation.records import (
     NoiseModel,
     RobotRuns,
     make_estimate,
+    satterthwaite_dof,
 )
 from odocal.coordinator.estimation.seed import seed_estimate
 
@@ -35,7 +36,15 @@ def with_scale_uncertainty(e: DimensionEstimate, scale_sd: float) -> DimensionEs
     cov = np.asarray(e.cov) + scale_sd**2 * np.outer(v, v)
     info = {**e.info, "track_scale_sd": scale_sd}
     info.update({f"se_statistical_{n}": s for n, s in zip(PARAM_NAMES, e.se, strict=True)})
-    return make_estimate(e.estimator, v, cov, e.n_runs, dof=math.inf, info=info, run_ids=e.run_ids)
+    # the statistical part keeps its degrees of freedom, the scale term is known (ν = ∞):
+    # Welch–Satterthwaite per dimension, so a few runs still get t intervals
+    nus = tuple(
+        satterthwaite_dof([se**2, (scale_sd * vj) ** 2], [e.dof, math.inf])
+        for se, vj in zip(e.se, v, strict=True)
+    )
+    return make_estimate(
+        e.estimator, v, cov, e.n_runs, dof=min(nus), info=info, run_ids=e.run_ids, ci_dof=nus
+    )
 
 
 def estimate_all(

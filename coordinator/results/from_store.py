@@ -108,10 +108,17 @@ class RobotEntry:
 def campaign_results(store: Store, cid: str, fleet: str, arc_radius_mm: float = 150.0) -> dict:
     """``results.json``'s content from what the store holds (also for ``report CAMPAIGN``)."""
     entries = [RobotEntry(store, cid, fleet, row, arc_radius_mm) for row in store.robots(cid)]
-    camp = store.campaign(cid) or {}
+    config = (store.campaign(cid) or {}).get("config") or {}
     fleet_part = fleet_section(
         {e.rid: e.applied for e in entries if e.applied is not None},
         {e.rid: e.per_run for e in entries if e.per_run is not None},
-        fleet_prior(camp.get("config") or {}),
+        fleet_prior(config),
     )
-    return results_document(cid, fleet, {e.rid: e.entry for e in entries}, fleet_part)
+    return results_document(
+        cid,
+        fleet,
+        {e.rid: e.entry for e in entries},
+        fleet_part,
+        strip_mm=float(config.get("strip_length_mm", 500)),
+        track_scale=float(config.get("track_scale", 1.0)),
+    )

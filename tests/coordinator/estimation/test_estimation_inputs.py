@@ -27,3 +27,17 @@ def test_scale_uncertainty_is_a_rank_one_systematic_term():
     lo, hi = s.ci95[2]
     assert hi - lo == pytest.approx(2 * 1.959964 * s.se[2], rel=1e-6)
     assert with_scale_uncertainty(e, 0.0) is e
+
+
+def test_scale_term_keeps_the_statistical_parts_degrees_of_freedom():
+    """Ten seed runs (ν = 9) on L: 76 µm statistical and 43 µm from the print give
+    ν = (s² + c²)² / (s⁴/9) by Welch–Satterthwaite, and the interval uses that t quantile."""
+    from scipy import stats
+
+    e = make_estimate("seed", (16.2, 16.3, 42.9), np.diag([1e-5, 1e-5, 0.076**2]), 10, dof=9)
+    s = with_scale_uncertainty(e, 0.001)
+    stat, scale = 0.076**2, (0.001 * 42.9) ** 2
+    nu = (stat + scale) ** 2 / (stat**2 / 9)
+    lo, hi = s.ci95[2]
+    assert hi - lo == pytest.approx(2 * stats.t.ppf(0.975, nu) * s.se[2], rel=1e-6)
+    assert 9 < nu < 40 and stats.t.ppf(0.975, nu) > 1.96 * 1.05
