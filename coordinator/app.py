@@ -263,6 +263,13 @@ def _run_fleet(args) -> int:
             print("run-fleet: stopped during discovery; nothing was run", file=sys.stderr)
             return signals.exit_code
         unattended = scenario is not None or args.unattended
+        if not unattended and not sys.stdin.isatty():
+            raise CampaignSetupError(
+                "run-fleet: this campaign needs a person at this terminal (placing robots, "
+                "reading UMBmark end poses) and stdin is not a terminal; run it in a terminal, "
+                "or pass --unattended (nobody is asked: runs start at once, measurements come "
+                "from `odocal-coordinator measure` on the bus)"
+            )
         operator = AutoOperator() if unattended else TerminalOperator(button=not args.no_button)
         rp, update = _progress_display(sys.stderr.isatty() and not args.quiet)
         runner = CampaignRunner(

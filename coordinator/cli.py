@@ -187,9 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _open_store(path: str) -> Store:
-    if not Path(path).exists():
-        raise StoreError(f"{path}: no store here (run a campaign first, or pass --store)")
-    return Store(path)
+    return Store.existing(path)
 
 
 def cmd_status(args) -> int:
@@ -298,23 +296,50 @@ def cmd_measure(args) -> int:
         return 2
     else:
         records = [MeasurementRecord(args.robot, args.run_id, args.x, args.y, args.theta)]
+    messages = []
+    for r in records:
+        msg = bus.Measurement(
+            robot_id=r.robot,
+            run_id=r.run_id,
+            x_mm=r.x_mm,
+            y_mm=r.y_mm,
+            theta_deg=r.theta_deg,
+            source="operator",
+        )
+        problem = _measurement_problem(msg, bus)
+        if problem:
+            print(f"measure: {r.robot} {r.run_id}: {problem}; nothing published", file=sys.stderr)
+            return 2
+        messages.append(msg)
     keys = Keys(args.fleet)
     session = zsession.open_session(zsession.config_from_args(args))
     try:
-        for r in records:
-            msg = bus.Measurement(
-                robot_id=r.robot,
-                run_id=r.run_id,
-                x_mm=r.x_mm,
-                y_mm=r.y_mm,
-                theta_deg=r.theta_deg,
-                source="operator",
+        for msg in messages:
+            session.put(keys.measure(msg.robot_id), bus.encode(msg), encoding=bus.encoding_of(msg))
+            print(
+                f"{msg.robot_id} {msg.run_id}: x {msg.x_mm} mm, y {msg.y_mm} mm, "
+                f"theta {msg.theta_deg} deg (stored if it is that robot's open run)"
             )
-            session.put(keys.measure(r.robot), bus.encode(msg), encoding=bus.encoding_of(msg))
-            print(f"{r.robot} {r.run_id}: x {r.x_mm} mm, y {r.y_mm} mm, theta {r.theta_deg} deg")
     finally:
         zsession.close_session(session)
     return 0
+
+
+def _measurement_problem(msg, bus) -> str:
+    """Why a measurement would be refused by its receivers, or ``""``: the contract's bounds
+    (checked by decoding it as they will) and a run id of that robot's UMBmark run
+    (``<campaign>.<robot>.<phase>.umbmark.<direction>.<nn>``)."""
+    try:
+        bus.decode(bus.encode(msg), bus.Measurement)
+    except bus.BusDecodeError as exc:
+        return str(exc)
+    parts = msg.run_id.split(".")
+    if len(parts) != 6 or parts[1] != msg.robot_id or parts[3] != "umbmark":
+        return (
+            f"run id {msg.run_id!r} is not a UMBmark run of robot {msg.robot_id!r} "
+            "(expected CAMPAIGN.ROBOT.PHASE.umbmark.DIRECTION.NN, as the coordinator prints it)"
+        )
+    return ""
 
 
 def cmd_tracks(args) -> int:
@@ -348,6 +373,9 @@ def cmd_export(args) -> int:
     from odocal.schemas import bus
 
     with _open_store(args.store) as store:
+        if store.campaign(args.campaign) is None:
+            print(f"no campaign {args.campaign!r} in {args.store}", file=sys.stderr)
+            return 2
         rows = []
         for r in store.runs(args.campaign):
             res = bus.decode(r.result, bus.RunResult) if r.result else None

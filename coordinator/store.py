@@ -32,7 +32,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -150,6 +150,27 @@ class Store:
                 )
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: {exc}") from exc
+
+    @classmethod
+    def existing(cls, path: str | Path) -> Store:
+        """Open a store that must already exist, refusing (without writing a byte) a missing
+        file or one that is not an odocal store."""
+        path = Path(path)
+        if not path.is_file():
+            raise StoreError(f"{path}: no store here (run a campaign first, or pass --store)")
+        try:
+            with closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+                tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master")}
+                row = (
+                    db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+                    if ("meta" in tables)
+                    else None
+                )
+        except sqlite3.Error as exc:
+            raise StoreError(f"{path}: not an odocal store ({exc}); nothing was written") from None
+        if row is None or not {"campaigns", "robots", "runs"} <= tables:
+            raise StoreError(f"{path}: not an odocal store (no odocal tables); nothing was written")
+        return cls(path)
 
     def close(self) -> None:
         with self._lock:

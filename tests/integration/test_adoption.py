@@ -105,3 +105,26 @@ def test_three_thousand_fake_tokens_leave_a_five_robot_campaign_of_five(coordina
     assert sorted(found.adopted) == real
     assert extra <= 20, f"{extra} threads left after adopting"
     print(f"3,000 fake tokens: adopted 5 in {took:.1f} s, {extra} extra threads at the end")
+
+
+@pytest.mark.timeout(60)
+def test_a_campaign_that_needs_a_person_refuses_to_start_without_a_terminal(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from odocal.schemas.keys import Keys
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    cmd = [sys.executable, "-m", "odocal.coordinator.cli", "run-fleet", "--fleet", "crowd",
+           "--listen", endpoint, "--expect", "1", "--discovery-timeout", "20", "--quiet",
+           "--rerun", "off", "--out", str(tmp_path)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    crowd = Crowd(endpoint, Keys("crowd"), 0, ["robot0"])  # dials until the coordinator is up
+    try:
+        out, err = proc.communicate(timeout=50)
+    finally:
+        crowd.close()
+    assert proc.returncode == 2, out + err
+    assert "stdin is not a terminal" in err and "--unattended" in err
+    assert "Traceback" not in err
