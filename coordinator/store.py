@@ -153,22 +153,17 @@ class Store:
 
     @classmethod
     def existing(cls, path: str | Path) -> Store:
-        """Open a store that must already exist, refusing (without writing a byte) a missing
-        file or one that is not an odocal store."""
+        """Open a store that must already exist; a missing file or one that is not an odocal
+        store is refused without writing a byte."""
         path = Path(path)
         if not path.is_file():
             raise StoreError(f"{path}: no store here (run a campaign first, or pass --store)")
         try:
             with closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
                 tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master")}
-                row = (
-                    db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
-                    if ("meta" in tables)
-                    else None
-                )
         except sqlite3.Error as exc:
             raise StoreError(f"{path}: not an odocal store ({exc}); nothing was written") from None
-        if row is None or not {"campaigns", "robots", "runs"} <= tables:
+        if not {"meta", "campaigns", "robots", "runs"} <= tables:
             raise StoreError(f"{path}: not an odocal store (no odocal tables); nothing was written")
         return cls(path)
 
