@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
 import signal
 import sys
@@ -312,6 +313,16 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     return parser
 
 
+#: Seconds an orderly shutdown may take after SIGINT/SIGTERM before the process exits anyway.
+SHUTDOWN_GRACE_S = 5.0
+
+
+def _exit_now(signum: int) -> None:
+    print(f"odocal-sim: shutdown took over {SHUTDOWN_GRACE_S:.0f} s; exiting", file=sys.stderr)
+    sys.stderr.flush()
+    os._exit(128 + signum)
+
+
 def main_run(args: argparse.Namespace) -> int:
     """Run ``odocal-sim run`` with parsed :func:`add_run_arguments` options until SIGINT/SIGTERM.
 
@@ -324,8 +335,17 @@ def main_run(args: argparse.Namespace) -> int:
         stream=sys.stderr,
     )
     stop = threading.Event()
+
+    def on_signal(signum: int, _frame) -> None:
+        stop.set()
+        # the orderly shutdown closes every agent's Zenoh entities; with the coordinator gone
+        # that can stall, and a simulator must never outlive it: exit regardless after a grace
+        watchdog = threading.Timer(SHUTDOWN_GRACE_S, _exit_now, (signum,))
+        watchdog.daemon = True
+        watchdog.start()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, on_signal)
     try:
         session = Z.open_session(Z.config_from_args(args))
     except Exception as exc:

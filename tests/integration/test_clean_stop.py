@@ -7,12 +7,15 @@ resume command, no robot or run marked failed, and the resumed campaign calibrat
 
 from __future__ import annotations
 
+import os
 import queue
+import select
 import signal
 import socket
 import sqlite3
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from tests_support import SCENARIO_TWO, SHORT, wait_for
@@ -82,3 +85,46 @@ def test_a_signal_stops_in_order_and_the_resume_finishes(tmp_path, sig) -> None:
     resumed = subprocess.run(again, capture_output=True, text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert "2/2 robots calibrated" in resumed.stdout
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.timeout(180)
+def test_a_sigkilled_coordinator_leaves_no_simulator_behind(tmp_path) -> None:
+    scenario = tmp_path / "fleet.toml"
+    scenario.write_text(SCENARIO_TWO)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    progress: queue.Queue = queue.Queue()
+    watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
+    sub = watcher.declare_subscriber(
+        Keys("e2e").all_progress(),
+        lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
+    )
+    proc = subprocess.Popen(_cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT))
+    try:
+        wait_for(progress, lambda p: p.runs_done >= 1, timeout=120)
+        sims = _children(proc.pid)
+        assert sims, "no simulator child found"
+        exits = [os.pidfd_open(pid) for pid in sims]  # readable once the process has ended
+        proc.kill()
+        proc.wait(10)
+        for pid, fd in zip(sims, exits, strict=True):
+            ready, _, _ = select.select([fd], [], [], 15.0)
+            os.close(fd)
+            assert ready, f"simulator {pid} still running 15 s after its coordinator died"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sub.undeclare()
+        zsession.close_session(watcher)
