@@ -7,6 +7,7 @@ resume command, no robot or run marked failed, and the resumed campaign calibrat
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import select
@@ -36,29 +37,39 @@ def _cmd(tmp_path, *extra: str) -> list[str]:
             "--out", str(tmp_path / "out"), "--rerun", "off", "--fleet", "e2e", *extra]  # fmt: skip
 
 
-def _stop_midway(tmp_path, sig: signal.Signals) -> tuple[subprocess.CompletedProcess, str]:
-    scenario = tmp_path / "fleet.toml"
-    scenario.write_text(SCENARIO_TWO)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+@contextlib.contextmanager
+def _progress_watcher(endpoint: str):
+    """A bystander on ``campaign/<cid>/progress``: a queue of CampaignProgress (it dials the
+    coordinator until it is up)."""
     progress: queue.Queue = queue.Queue()
     watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
     sub = watcher.declare_subscriber(
         Keys("e2e").all_progress(),
         lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
     )
-    proc = subprocess.Popen(
-        _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
     try:
-        seen = wait_for(progress, lambda p: p.runs_done >= 3, timeout=120)
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=60)
+        yield progress
     finally:
-        if proc.poll() is None:
-            proc.kill()
         sub.undeclare()
         zsession.close_session(watcher)
+
+
+def _stop_midway(tmp_path, sig: signal.Signals) -> tuple[subprocess.CompletedProcess, str]:
+    scenario = tmp_path / "fleet.toml"
+    scenario.write_text(SCENARIO_TWO)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    with _progress_watcher(endpoint) as progress:
+        proc = subprocess.Popen(
+            _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            seen = wait_for(progress, lambda p: p.runs_done >= 3, timeout=120)
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err), seen.campaign_id
 
 
@@ -105,26 +116,20 @@ def test_a_sigkilled_coordinator_leaves_no_simulator_behind(tmp_path) -> None:
     scenario = tmp_path / "fleet.toml"
     scenario.write_text(SCENARIO_TWO)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    progress: queue.Queue = queue.Queue()
-    watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
-    sub = watcher.declare_subscriber(
-        Keys("e2e").all_progress(),
-        lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
-    )
-    proc = subprocess.Popen(_cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT))
-    try:
-        wait_for(progress, lambda p: p.runs_done >= 1, timeout=120)
-        sims = _children(proc.pid)
-        assert sims, "no simulator child found"
-        exits = [os.pidfd_open(pid) for pid in sims]  # readable once the process has ended
-        proc.kill()
-        proc.wait(10)
-        for pid, fd in zip(sims, exits, strict=True):
-            ready, _, _ = select.select([fd], [], [], 15.0)
-            os.close(fd)
-            assert ready, f"simulator {pid} still running 15 s after its coordinator died"
-    finally:
-        if proc.poll() is None:
+    with _progress_watcher(endpoint) as progress:
+        cmd = _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT)
+        proc = subprocess.Popen(cmd)
+        try:
+            wait_for(progress, lambda p: p.runs_done >= 1, timeout=120)
+            sims = _children(proc.pid)
+            assert sims, "no simulator child found"
+            exits = [os.pidfd_open(pid) for pid in sims]  # readable once the process has ended
             proc.kill()
-        sub.undeclare()
-        zsession.close_session(watcher)
+            proc.wait(10)
+            for pid, fd in zip(sims, exits, strict=True):
+                ready, _, _ = select.select([fd], [], [], 15.0)
+                os.close(fd)
+                assert ready, f"simulator {pid} still running 15 s after its coordinator died"
+        finally:
+            if proc.poll() is None:
+                proc.kill()
