@@ -30,7 +30,8 @@ wheelbase :math:`L`):
    fresh takes its state from this sample without an edge), leg done
    (:math:`r \le` tolerance), turn done (:math:`|e| \le \max(tol, t_{coast}\dot\theta)` or
    overshot), settled (both speeds below the threshold with zero set-points for ``settle_steps``
-   periods), line lost (checked every 5 periods).
+   periods), line lost (checked every period, as the C++ firmware does: a check on a grid of
+   absolute time would make when a run aborts depend on when it started).
 
 Where the firmware's vectorised numpy version updated a block's state for every robot whenever
 any robot was in that mode (line memory, tick detectors, settle counters), this does the same,

@@ -318,6 +318,11 @@ class Firmware(HostLink, Procedures):
         """Forget robot ``i``'s tick-sensor state: its next sample sets it without an edge."""
         self._fresh[i] = True
 
+    def read_encoders(self, i: int, hw_counts: NDArray[np.int64]) -> None:
+        """Robot ``i`` reads its encoder counters now (hardware counts ``(2,)``), between
+        control periods: the next period's odometry counts from them."""
+        self.c_prev[:, i] = np.asarray(hw_counts, np.int64) - self.c_off[:, i]
+
     # -------------------------------------------------------------------------- control loop
     def _kernel_state(self) -> tuple:
         """The per-robot arrays :func:`~odocal.simswarm.control_loop.control_period` works on
@@ -378,7 +383,7 @@ class Firmware(HostLink, Procedures):
             int(step), self.config.control_period_ms, self._n_run, sc[STEER_LINE] > 0,
             sc[STEER_LINE] == self.n, sc[STEER_HEADING] > 0, cc[CHECK_LEG] > 0,
             sc[STEER_TURN] > 0, cc[CHECK_TURN] > 0, self._any_leg, self._any_ticks,
-            cc[CHECK_SETTLE] > 0, sc[STEER_LINE] > 0 and step % 5 == 0,
+            cc[CHECK_SETTLE] > 0, sc[STEER_LINE] > 0,
         )  # fmt: skip
         flagged = control_period(
             self._state, hw_counts, edge_age, readings, gates, self._consts,

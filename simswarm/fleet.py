@@ -29,8 +29,14 @@ for the direction (with a placement error) and the run's lighting is drawn; if t
 for button A the operator presses it later. After a successful UMBmark run the operator
 measures the end pose in the run frame (so a perfect run ends at (0, 0, 0°) both CW and CCW).
 
-Random streams (all from the scenario seed via :meth:`Scenario.rng`): 1 physics, 2 sensors,
-3 operator (print scales, placements, lighting, measurements).
+Random streams (:mod:`odocal.simswarm.streams`), all from the scenario seed: at load, the
+physics stream (encoder phases) and the operator's (print scales, the lighting before any run);
+then every accepted ``Run`` of robot ``i`` (its run ordinal ``r``: its count of accepted runs
+since the fleet was built, :attr:`Fleet.run_ordinal`, kept across power cycles) gets its own
+slip, glitch, sensor-noise and operator streams ``SeedSequence(seed, spawn_key=(use, i, r))``.
+Nothing another robot does, nor when the run starts, changes what the run draws; and the
+robot's state carried into the run (its encoders' phase) is its own history: the operator lets
+its wheels run down (:meth:`~odocal.simswarm.physics.Physics.spin_down`) before lifting it.
 """
 
 from __future__ import annotations
@@ -47,10 +53,21 @@ from odocal.simswarm.firmware import Firmware, FirmwareConfig, FirmwareHooks, ge
 from odocal.simswarm.operator import SerialRunMeasurement, SimOperator
 from odocal.simswarm.physics import Physics, PhysicsConfig, physics_from_truths
 from odocal.simswarm.serial_ports import FrameHook, SerialPorts
+from odocal.simswarm.streams import (
+    GLITCH,
+    OPERATOR,
+    OPERATOR_AT_LOAD,
+    PHYSICS_AT_LOAD,
+    SENSOR_NOISE,
+    SLIP,
+    DrawBlocks,
+    run_stream,
+)
 from odocal.simswarm.truth import TruthRecorder
 from odocal.simswarm.world import TRACK_OF_PROCEDURE, Placements, tracks_from_scenario
 
-PHYSICS_STREAM, SENSOR_STREAM, OPERATOR_STREAM = 1, 2, 3
+#: Control periods of sensor noise per robot and block.
+SENSOR_BLOCK = 128
 
 
 class Fleet(FirmwareHooks):
@@ -90,19 +107,19 @@ class Fleet(FirmwareHooks):
         m = scenario.motion
         self.control_ms = m.control_period_ms
         self.step_index = 0
-        self.rng_physics = scenario.rng(PHYSICS_STREAM)
-        self.rng_sensors = scenario.rng(SENSOR_STREAM)
+        self.run_ordinal = np.zeros(n, dtype=np.int64)
         self.operator = SimOperator(
             scenario.noise,
-            scenario.rng(OPERATOR_STREAM),
+            scenario.rng(OPERATOR_AT_LOAD),
             self.control_ms,
             button_delay_s=button_delay_s,
             measure_delay_s=measure_delay_s,
         )
         self.tracks = tracks_from_scenario(scenario, self.operator.print_scales())
         self.physics: Physics = physics_from_truths(
-            self.truths, PhysicsConfig.from_scenario(scenario), self.rng_physics
+            self.truths, PhysicsConfig.from_scenario(scenario), scenario.rng(PHYSICS_AT_LOAD)
         )
+        self.sensor_noise = DrawBlocks(n, SENSOR_BLOCK, SN.N_SENSORS)
         self.geometry = geometry_from_scenario(scenario)
         response = SN.SensorResponse(
             ambient_sd_run=scenario.noise.ambient_offset_sd, noise_sd=scenario.noise.sensor_noise
@@ -195,14 +212,24 @@ class Fleet(FirmwareHooks):
         return self.operator.measurements
 
     def run_accepted(self, i: int, run: sp.Run) -> None:
-        """Hook: the operator puts the robot on the procedure's track (with placement error)."""
+        """Hook: the operator lets the robot's wheels stop, puts it on the procedure's track
+        (with placement error) and the run's lighting is drawn; the run's streams start."""
+        r, seed = int(self.run_ordinal[i]), self.scenario.seed
+        self.run_ordinal[i] = r + 1
+        ph, motion = self.physics, self.scenario.motion
+        ph.spin_down(i, motion.physics_dt_ms / 1000.0, motion.substeps)
+        self.firmware.read_encoders(i, ph.counts()[:, i])
         k = TRACK_OF_PROCEDURE[sp.Procedure(run.procedure)]
         nominal = np.asarray(self.tracks[k].start_pose(T.direction_of(run.direction)), float)
-        pose = self.operator.place(nominal)
+        pose, lighting = self.operator.prepare_run(
+            i, nominal, self.sensors, run_stream(seed, OPERATOR, i, r)
+        )
         self.placements.put(i, k, nominal)
         self.truth.run_started(i, run.run_id)
-        self.physics.place(i, pose[0], pose[1], pose[2])
-        self.placements.light(i, self.operator.lighting(self.sensors, 1))
+        ph.place(i, pose[0], pose[1], pose[2])
+        ph.start_run(i, run_stream(seed, SLIP, i, r), run_stream(seed, GLITCH, i, r))
+        self.sensor_noise.start(i, run_stream(seed, SENSOR_NOISE, i, r))
+        self.placements.light(i, lighting)
         if run.start_on_button:
             self.operator.press_button_later(i, self.step_index)
 
@@ -230,11 +257,11 @@ class Fleet(FirmwareHooks):
             for i in op.buttons_due(k):
                 fw.press_button(i, k)
             for i, run in op.measurements_due(k):
-                op.measure(self.robot_id(i), run.run_id, self.true_end_pose(i))
+                op.measure_due(i, self.robot_id(i), run.run_id, self.true_end_pose(i))
             busy = bool(fw.mode.any())
-            if busy:
-                readings = self.sensors.read(
-                    ph.q.T, place.track_arg, place.lighting, self.rng_sensors
+            if busy:  # robots in a run take their next row of sensor noise
+                readings = self.sensors.read_from(
+                    ph.q.T, place.track_arg, place.lighting, self.sensor_noise, fw.mode
                 )
             else:  # nobody runs: nobody looks at the sensors
                 readings = self._dark

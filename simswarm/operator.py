@@ -1,7 +1,11 @@
 r"""The simulated operator: prints the tracks, places the robots, presses button A, measures.
 
-Everything the operator does by hand, with its errors, drawn from one random stream (the
-scenario's operator stream), in the order it happens:
+Everything the operator does by hand, with its errors. What is done once, when the fleet is
+set up, comes from the operator's own stream (the scenario's fleet-wide operator stream);
+what is done for one run comes from that robot's and that run's operator stream
+(:func:`odocal.simswarm.streams.run_stream`), drawn when the run is accepted in a fixed order
+(placement, lighting, ruler and gauge), so the draws do not depend on when or in which order
+the robots' runs start, nor on when the measurement is taken:
 
 * **printing** the tracks, once: each print has a scale error :math:`1 + N(0, \sigma)`
   (``noise.print_scale_sd``, clipped to ±10 %) — :meth:`SimOperator.print_scales`;
@@ -11,11 +15,15 @@ scenario's operator stream), in the order it happens:
   :math:`N(0, \sigma_\psi)` in heading (``noise.placement_sd_mm``,
   ``noise.placement_heading_sd_deg``) — :meth:`SimOperator.place`;
 * **pressing button A** :attr:`SimOperator.button_delay_s` after a run waiting for it was
-  accepted — :meth:`SimOperator.press_button_later`, :meth:`SimOperator.buttons_due`;
+  accepted (a fixed delay: no draw) — :meth:`SimOperator.press_button_later`,
+  :meth:`SimOperator.buttons_due`;
 * **measuring** the end pose of a successful UMBmark run :attr:`SimOperator.measure_delay_s`
   after it ended (the robot has come to rest), with ruler noise :math:`N(0, \sigma_r)` per axis
   and angle-gauge noise :math:`N(0, \sigma_g)` (``noise.ruler_sd_mm``,
   ``noise.angle_gauge_sd_deg``) — :meth:`SimOperator.measure`.
+
+:meth:`SimOperator.prepare_run` does a run's placement and lighting and draws its ruler and
+gauge errors; :meth:`SimOperator.measure_later` keeps them with the pending measurement.
 """
 
 from __future__ import annotations
@@ -70,7 +78,8 @@ class SimOperator:
     noise
         The scenario's ``[noise]`` table.
     rng
-        The operator's random stream (every draw of the operator comes from it).
+        The operator's own stream: the prints, the lighting before any run, and whatever a
+        caller asks for without giving a run's stream.
     control_ms
         The fleet's control period: delays are counted in whole control steps.
     button_delay_s, measure_delay_s
@@ -102,7 +111,9 @@ class SimOperator:
         self.measurements: list[SerialRunMeasurement] = []
         self.on_measurement: Callable[[SerialRunMeasurement], None] | None = None
         self._buttons: dict[int, int] = {}  # robot -> step to press at
-        self._measure: dict[int, tuple[int, sp.Run]] = {}  # robot -> (step, run)
+        self._measure: dict[int, tuple[int, sp.Run, FloatArray | None]] = {}  # step, run, z
+        self._ruler: dict[int, FloatArray] = {}  # robot -> its run's ruler and gauge draws
+        self._due_z: dict[int, FloatArray | None] = {}
 
     def print_scales(self) -> tuple[float, float, float]:
         """Scale errors of the circuit, strip and square prints (three draws)."""
@@ -113,15 +124,30 @@ class SimOperator:
         """The lighting of ``n`` placements."""
         return sensors.draw_lighting(self.rng, n)
 
-    def place(self, nominal: ArrayLike) -> FloatArray:
-        """Where the robot really stands when put at the ``nominal`` pose (x, y, θ)."""
+    def place(self, nominal: ArrayLike, rng: np.random.Generator | None = None) -> FloatArray:
+        """Where the robot really stands when put at the ``nominal`` pose (x, y, θ); the error
+        from ``rng`` (default: the operator's own stream)."""
         noise = self.noise
         return perturb_pose(
             nominal,
-            self.rng,
+            self.rng if rng is None else rng,
             noise.placement_sd_mm,
             math.radians(noise.placement_heading_sd_deg),
         )
+
+    def prepare_run(
+        self, i: int, nominal: ArrayLike, sensors: LineSensors, rng: np.random.Generator
+    ) -> tuple[FloatArray, Lighting]:
+        """Robot ``i``'s run is accepted: with ``rng`` (the run's operator stream), in this
+        order, the operator puts it down near ``nominal`` (3 draws), the run's lighting is drawn
+        (11) and so are the errors of the ruler and gauge that may measure its end (3).
+
+        Returns the true start pose (x, y, θ) and the run's lighting (one row).
+        """
+        pose = self.place(nominal, rng)
+        lighting = sensors.draw_lighting(rng, 1)
+        self._ruler[i] = rng.standard_normal(3)
+        return pose, lighting
 
     def _steps(self, seconds: float) -> int:
         return max(1, round(seconds * 1000 / self.control_ms))
@@ -131,8 +157,9 @@ class SimOperator:
         self._buttons[i] = step + self._steps(self.button_delay_s)
 
     def measure_later(self, i: int, step: int, run: sp.Run) -> None:
-        """Robot ``i`` ended UMBmark ``run`` successfully at control step ``step``."""
-        self._measure[i] = (step + self._steps(self.measure_delay_s), run)
+        """Robot ``i`` ended UMBmark ``run`` successfully at control step ``step`` (the ruler
+        and gauge errors drawn for the run by :meth:`prepare_run` go with it)."""
+        self._measure[i] = (step + self._steps(self.measure_delay_s), run, self._ruler.pop(i, None))
 
     def buttons_due(self, step: int) -> list[int]:
         """The robots whose button is pressed at ``step`` (each once)."""
@@ -144,11 +171,22 @@ class SimOperator:
         return due
 
     def measurements_due(self, step: int) -> list[tuple[int, sp.Run]]:
-        """The robots (and runs) whose end pose is measured at ``step`` (each once)."""
+        """The robots (and runs) whose end pose is measured at ``step`` (each once): call
+        :meth:`measure_due` for each."""
         if not self._measure:
             return []
-        due = [i for i, (at, _) in self._measure.items() if at <= step]
-        return [(i, self._measure.pop(i)[1]) for i in due]
+        due = [i for i, (at, _, _) in self._measure.items() if at <= step]
+        out = []
+        for i in due:
+            _, run, z = self._measure.pop(i)
+            self._due_z[i] = z
+            out.append((i, run))
+        return out
+
+    def measure_due(self, i: int, robot_id: str, run_id: int, end: ArrayLike):
+        """:meth:`measure` of robot ``i``'s run just returned by :meth:`measurements_due`, with
+        the ruler and gauge errors drawn for that run."""
+        return self.measure(robot_id, run_id, end, self._due_z.pop(i, None))
 
     def busy(self) -> bool:
         """A measurement is still to be taken."""
@@ -158,12 +196,17 @@ class SimOperator:
         """Robot ``i`` lost power: no button to press, nothing to measure."""
         self._buttons.pop(i, None)
         self._measure.pop(i, None)
+        self._ruler.pop(i, None)
 
-    def measure(self, robot_id: str, run_id: int, end: ArrayLike) -> SerialRunMeasurement:
-        """Measure the true end pose ``end`` (x, y, θ in the run frame) with ruler and gauge."""
+    def measure(
+        self, robot_id: str, run_id: int, end: ArrayLike, z: ArrayLike | None = None
+    ) -> SerialRunMeasurement:
+        """Measure the true end pose ``end`` (x, y, θ in the run frame) with ruler and gauge;
+        ``z`` the three standard-normal errors (x, y, θ; default drawn from the operator's own
+        stream)."""
         noise = self.noise
         end = np.asarray(end, float)
-        z = self.rng.standard_normal(3)
+        z = self.rng.standard_normal(3) if z is None else np.asarray(z, float)
         th = math.degrees(math.remainder(float(end[2]), 2 * math.pi))
         meas = SerialRunMeasurement(
             robot_id=robot_id,

@@ -26,7 +26,10 @@ counts with the **true, fractional** counts per revolution :math:`C` (Standard 3
 fractional position is accumulated in float64 and the integer count the firmware sees is its
 floor, so a wheel revolution yields 358 or 359 counts, 358.331 on average. Each encoder starts
 at a random phase in :math:`[0, 1)` count. With ``noise.encoder_glitch_rate`` :math:`p > 0`
-each count passed is missed or doubled with probability :math:`p` (±1, equally likely).
+each count passed is missed or doubled with probability :math:`p` (±1, equally likely): per
+wheel and step that passed :math:`m` counts, the number of glitches :math:`h \sim B(m, p)` and
+the number of doubled counts among them :math:`B(h, 1/2)`, each by inversion of its CDF from
+one uniform of the robot's glitch stream.
 
 Slip
 ----
@@ -40,6 +43,17 @@ process does not depend on the time step) and
 
 (``slip_sd``, ``slip_accel_gain`` per m/s² of wheel acceleration, ``slip_turn_gain`` per rad/s
 of yaw rate): slip grows under acceleration and on turns.
+
+Random streams
+--------------
+Every draw of robot :math:`i` comes from its own streams (:mod:`odocal.simswarm.streams`): the
+slip draws :math:`z` and the glitch uniforms from per-robot blocks
+(:class:`~odocal.simswarm.streams.DrawBlocks`) that :meth:`Physics.start_run` points at the
+streams of the robot's run, so a robot's draws never depend on the other robots' motion. A run
+starts with fresh slip draws and no slip travel; the encoders keep their phase (the robot's
+own history). :meth:`Physics.spin_down` lets a robot's wheels run down to rest under zero
+commands exactly as the fleet's steps would, so a robot lifted early and one left to stop
+carry the same encoder phase into their next run.
 
 True pose
 ---------
@@ -61,12 +75,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from odocal.schemas import scenario as S
+from odocal.simswarm.streams import DrawBlocks
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 #: Full-scale motor command of the Pololu 3pi+ library.
 MOTOR_MAX = 400
+#: Draws per robot and block of the slip and glitch streams, and how many must be left
+#: after a step (a step takes at most 2 slip draws and 4 glitch uniforms per robot).
+SLIP_BLOCK, SLIP_RESERVE, GLITCH_BLOCK, GLITCH_RESERVE = 64, 2, 256, 4
 
 
 class PhysicsConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -128,7 +146,8 @@ class Physics:
     config
         Model constants.
     rng
-        Source of every random draw (encoder phases, slip, glitches).
+        The encoder phases and first slip draws come from it, and each robot's slip and glitch
+        streams are spawned from it until :meth:`start_run` gives the robot its run's.
 
     Attributes
     ----------
@@ -158,7 +177,6 @@ class Physics:
         self.counts_per_rev = np.broadcast_to(np.asarray(counts_per_rev, float), (n,)).copy()
         gain = np.broadcast_to(np.asarray(motor_gain, float), (2, n))
         self.config = config
-        self.rng = rng
         # steady-state rad/s per command unit
         self._k_motor = gain * (config.top_speed_mm_s / MOTOR_MAX / config.nominal_radius_mm)
         self._max_dw = config.max_wheel_accel_mm_s2 / self.radius  # rad/s^2
@@ -173,6 +191,11 @@ class Physics:
         self.path_mm = np.zeros((2, n))
         self._slip_z = rng.standard_normal((2, n))
         self._slip_travel = np.zeros((2, n))
+        self.slip_draws = DrawBlocks(n, SLIP_BLOCK)
+        self.glitch_draws = DrawBlocks(n, GLITCH_BLOCK, kind="uniform")
+        for i, (slip, glitch) in enumerate(zip(*[iter(rng.spawn(2 * n))] * 2, strict=True)):
+            self.slip_draws.start(i, slip)
+            self.glitch_draws.start(i, glitch)
         self.t = 0.0
 
     # --- state access ------------------------------------------------------------------------
@@ -209,49 +232,79 @@ class Physics:
         self.theta[i] = theta
         self.omega[:, i] = 0.0
 
+    def start_run(self, i: int, slip: np.random.Generator, glitch: np.random.Generator) -> None:
+        """Robot ``i`` starts a run: its slip and glitch draws come from ``slip`` and
+        ``glitch`` from now on, with a fresh slip draw per wheel and no slip travel."""
+        self.slip_draws.start(i, slip)
+        self.glitch_draws.start(i, glitch)
+        self._slip_z[:, i] = self.slip_draws.take(i, 2)[:, 0]
+        self._slip_travel[:, i] = 0.0
+
+    def spin_down(self, i: int, dt: float, k: int, max_periods: int = 100_000) -> int:
+        """Let robot ``i``'s wheels run down to rest under zero commands, one call of
+        :meth:`advance` (``k`` sub-steps of ``dt``) at a time, the other robots untouched.
+
+        The same arithmetic the fleet's steps apply to a robot whose commands are zero (each
+        robot's update is its own), so the encoder phase it ends with does not depend on when
+        the operator lifts it. Returns the number of periods it took.
+        """
+        zero = np.zeros((2, 1))
+        for done in range(max_periods):
+            if not self.omega[:, i].any():
+                return done
+            self._advance_cols(zero, dt, k, i, i + 1)
+        raise RuntimeError(f"robot {i}'s wheels still turn after {max_periods} periods")
+
     # --- dynamics ----------------------------------------------------------------------------
     def step(self, command: NDArray[np.float64], dt: float) -> None:
         """Advance every robot by ``dt`` seconds under motor commands ``command`` ``(2, n)``."""
-        cfg = self.config
-        omega = self.omega
-        target = self._k_motor * command
+        self._step_cols(command, dt, 0, self.n)
+        self.t += dt
+
+    def _step_cols(self, command: NDArray[np.float64], dt: float, i0: int, i1: int) -> None:
+        """:meth:`step` of robots ``i0 .. i1 - 1`` (``command`` holds their columns only)."""
+        cfg, c = self.config, slice(i0, i1)
+        omega, enc, radius, q = self.omega[:, c], self.enc[:, c], self.radius[:, c], self.q[:, c]
+        target = self._k_motor[:, c] * command
         dw = (target - omega) * (1.0 - math.exp(-dt / cfg.motor_time_constant_s))
-        lim = self._max_dw * dt
+        lim = self._max_dw[:, c] * dt
         np.clip(dw, -lim, lim, out=dw)
         dphi = (omega + 0.5 * dw) * dt
         omega += dw
-        if not command.any():  # coasting to rest: snap what is below 1e-6 rad/s to 0
-            omega[np.abs(omega) < 1e-6] = 0.0
+        # a robot coasting to rest (both commands 0): what is below 1e-6 rad/s snaps to 0
+        omega[(np.abs(omega) < 1e-6) & ~command.any(axis=0)] = 0.0
         if cfg.encoder_glitch_rate > 0:
-            before = np.floor(self.enc)
-            self.enc += dphi * self._cpr_2pi
-            self._glitches(np.abs(np.floor(self.enc) - before).astype(np.int64))
+            before = np.floor(enc)
+            enc += dphi * self._cpr_2pi[c]
+            passed = np.abs(np.floor(enc) - before).astype(np.int64)
+            g = self.glitch_draws
+            if _glitches(passed, g.values, g.cursor, cfg.encoder_glitch_rate, self._glitch, i0):
+                g.refill_low(GLITCH_RESERVE)
         else:
-            self.enc += dphi * self._cpr_2pi
-        rim = self.radius * dphi
+            enc += dphi * self._cpr_2pi[c]
+        rim = radius * dphi
         # slip: sigma grows with wheel acceleration (m/s^2) and yaw rate (rad/s)
-        sigma = cfg.slip_sd + (cfg.slip_accel_gain * 1e-3 / dt) * np.abs(dw * self.radius)
+        sigma = cfg.slip_sd + (cfg.slip_accel_gain * 1e-3 / dt) * np.abs(dw * radius)
         if cfg.slip_turn_gain:
-            yaw = np.abs(rim[1] - rim[0]) * (self._inv_2l / dt)
+            yaw = np.abs(rim[1] - rim[0]) * (self._inv_2l[c] / dt)
             sigma += cfg.slip_turn_gain * yaw
-        d = rim * (1.0 - sigma * self._slip_z)
-        self.path_mm += d
-        self._slip_travel += np.abs(d)
-        redraw = self._slip_travel > cfg.slip_length_mm
-        if redraw.any():
-            self._slip_z[redraw] = self.rng.standard_normal(int(redraw.sum()))
-            self._slip_travel[redraw] -= cfg.slip_length_mm
+        d = rim * (1.0 - sigma * self._slip_z[:, c])
+        self.path_mm[:, c] += d
+        self._slip_travel[:, c] += np.abs(d)
+        z = self.slip_draws
+        if _renew_slip(self._slip_travel, self._slip_z, cfg.slip_length_mm, z.values, z.cursor,
+                       i0, i1):  # fmt: skip
+            z.refill_low(SLIP_RESERVE)
         # exact arc update of the true pose
         dl, dr = d[0], d[1]
         s = 0.5 * (dl + dr)
-        dth = (dr - dl) * self._inv_2l
+        dth = (dr - dl) * self._inv_2l[c]
         u2 = 0.25 * dth * dth
         chord = s * (1.0 - u2 * (1.0 / 6.0 - u2 * (1.0 / 120.0)))
-        thm = self.theta + 0.5 * dth
-        self.x += chord * np.cos(thm)
-        self.y += chord * np.sin(thm)
-        self.theta += dth
-        self.t += dt
+        thm = q[2] + 0.5 * dth
+        q[0] += chord * np.cos(thm)
+        q[1] += chord * np.sin(thm)
+        q[2] += dth
 
     def _period_consts(self, dt: float, k: int) -> tuple:
         got = self._consts.get((dt, k))
@@ -276,34 +329,25 @@ class Physics:
         robots (:func:`_advance_substeps`); the slip draw is renewed once per call (it changes
         every ``slip_length_mm`` of travel, ≫ the few mm of one call).
         """
+        self._advance_cols(command, dt, k, 0, self.n)
+        self.t += k * dt
+
+    def _advance_cols(self, command: NDArray[np.float64], dt: float, k: int, i0: int, i1: int):
+        """:meth:`advance` of robots ``i0 .. i1 - 1`` (``command`` holds their columns only)."""
         if k == 1 or self.config.encoder_glitch_rate > 0:
             for _ in range(k):
-                self.step(command, dt)
+                self._step_cols(command, dt, i0, i1)
             return
-        cfg = self.config
+        cfg, z = self.config, self.slip_draws
         decay, lo, hi, acc_k, yaw_k = self._period_consts(dt, k)
-        redraw = _advance_substeps(
+        low = _advance_substeps(
             self.omega, self.enc, self.path_mm, self._slip_travel, self._slip_z, self.q,
             command, self._k_motor, self.radius, self._cpr_2pi, self._inv_2l,
             decay, lo, hi, acc_k, cfg.slip_sd, yaw_k, k, dt, cfg.slip_length_mm,
+            z.values, z.cursor, i0, i1,
         )  # fmt: skip
-        if redraw:
-            mask = self._slip_travel > cfg.slip_length_mm
-            self._slip_z[mask] = self.rng.standard_normal(redraw)
-            self._slip_travel[mask] -= cfg.slip_length_mm
-        self.t += k * dt
-
-    def _glitches(self, passed: IntArray) -> None:
-        """Add ±1 count errors, each count passed glitching with the configured probability."""
-        if not passed.any():
-            return
-        hits = self.rng.binomial(passed, self.config.encoder_glitch_rate)
-        if hits.any():
-            idx = np.nonzero(hits)
-            signs = self.rng.integers(0, 2, size=(int(hits[idx].sum()),)) * 2 - 1
-            # distribute signs over the hit wheels (one sign per glitch)
-            per = np.repeat(np.arange(len(idx[0])), hits[idx])
-            np.add.at(self._glitch, (idx[0][per], idx[1][per]), signs)
+        if low:
+            z.refill_low(SLIP_RESERVE)
 
 
 # --- compiled inner loops ---------------------------------------------------------------------
@@ -312,9 +356,10 @@ class Physics:
 @numba.njit(cache=True, error_model="numpy")
 def _advance_substeps(
     omega, enc, path_mm, slip_travel, slip_z, q, command, k_motor, radius, cpr_2pi, inv_2l,
-    decay, lo, hi, acc_k, slip_sd, yaw_k, k, dt, slip_length_mm,
+    decay, lo, hi, acc_k, slip_sd, yaw_k, k, dt, slip_length_mm, z_values, z_cursor, i0, i1,
 ):  # fmt: skip
-    r"""The loop of :meth:`Physics.advance`: ``k`` sub-steps of every robot, in place.
+    r"""The loop of :meth:`Physics.advance`: ``k`` sub-steps of robots ``i0 .. i1 - 1``, in
+    place (``command`` holds their columns only).
 
     Per robot and sub-step :math:`j`, for each wheel: :math:`\omega_{j+1} = \omega_j +
     \operatorname{clip}((k_m u - \omega_j)(1 - e^{-\Delta t/\tau}), lo, hi)`, the mid-point
@@ -322,21 +367,19 @@ def _advance_substeps(
     :math:`r_j = R\,\Delta\varphi_j`, slip :math:`\sigma_j = \sigma_0 + k_a|\omega_{j+1} -
     \omega_j| + k_\omega|r_{r,j} - r_{l,j}|`, ground travel :math:`d_j = r_j - \sigma_j z r_j`;
     then one exact arc of :math:`(d_{l,j}, d_{r,j})` from the pose (sinc by its Taylor series).
-    Encoder, path and slip-travel increments are summed over the sub-steps, then added. With
-    no wheel commanded, speeds below 1e-6 rad/s snap to 0 (coasting to rest). Returns the
-    number of wheels past ``slip_length_mm`` since their last slip draw (the caller redraws).
+    Encoder, path and slip-travel increments are summed over the sub-steps, then added. A robot
+    with both commands 0 snaps speeds below 1e-6 rad/s to 0 (coasting to rest). A wheel past
+    ``slip_length_mm`` since its last slip draw takes the robot's next one
+    (:func:`_renew_slip`). Returns how many robots have fewer than :data:`SLIP_RESERVE` draws
+    left in their block (the caller refills them).
     """
-    n = omega.shape[1]
-    coasting = True
-    for i in range(n):
-        if command[0, i] != 0.0 or command[1, i] != 0.0:
-            coasting = False
-            break
     half_dt = 0.5 * dt
-    redraw = 0
-    for i in range(n):
+    low = 0
+    for i in range(i0, i1):
+        ci = i - i0
+        coasting = command[0, ci] == 0.0 and command[1, ci] == 0.0
         wl, wr = omega[0, i], omega[1, i]
-        tl, tr = k_motor[0, i] * command[0, i], k_motor[1, i] * command[1, i]
+        tl, tr = k_motor[0, i] * command[0, ci], k_motor[1, i] * command[1, ci]
         phi_l = phi_r = d_l = d_r = a_l = a_r = 0.0
         theta, cum, sx, sy = q[2, i], 0.0, 0.0, 0.0
         for _ in range(k):
@@ -374,11 +417,73 @@ def _advance_substeps(
         path_mm[1, i] += d_r
         slip_travel[0, i] += a_l
         slip_travel[1, i] += a_r
-        redraw += (slip_travel[0, i] > slip_length_mm) + (slip_travel[1, i] > slip_length_mm)
+        low += _renew_one(i, slip_travel, slip_z, slip_length_mm, z_values, z_cursor)
         q[0, i] += sx
         q[1, i] += sy
         q[2, i] = theta + cum
-    return redraw
+    return low
+
+
+@numba.njit(cache=True, inline="always")
+def _renew_one(i, slip_travel, slip_z, slip_length_mm, z_values, z_cursor):
+    """Robot ``i``: each wheel (left first) past ``slip_length_mm`` of travel since its last
+    slip draw takes the next draw of the robot's block. Returns 1 if fewer than
+    :data:`SLIP_RESERVE` draws are left."""
+    for w in range(2):
+        if slip_travel[w, i] > slip_length_mm:
+            slip_z[w, i] = z_values[i, z_cursor[i], 0]
+            z_cursor[i] += 1
+            slip_travel[w, i] -= slip_length_mm
+    return 1 if z_cursor[i] > z_values.shape[1] - SLIP_RESERVE else 0
+
+
+@numba.njit(cache=True)
+def _renew_slip(slip_travel, slip_z, slip_length_mm, z_values, z_cursor, i0, i1):
+    """:func:`_renew_one` for robots ``i0 .. i1 - 1``; returns how many are low on draws."""
+    low = 0
+    for i in range(i0, i1):
+        low += _renew_one(i, slip_travel, slip_z, slip_length_mm, z_values, z_cursor)
+    return low
+
+
+@numba.njit(cache=True, inline="always")
+def _binomial_inverse(u, m, p):
+    r"""The smallest :math:`h` with :math:`P(B(m, p) \le h) > u` (inversion of the CDF)."""
+    if p >= 1.0:
+        return m
+    pmf = (1.0 - p) ** m
+    cdf = pmf
+    h = 0
+    ratio = p / (1.0 - p)
+    while cdf <= u and h < m:
+        pmf *= (m - h) / (h + 1.0) * ratio
+        h += 1
+        cdf += pmf
+    return h
+
+
+@numba.njit(cache=True)
+def _glitches(passed, u_values, u_cursor, p, glitch, i0):
+    r"""Encoder glitches of robots ``i0 ..`` (``passed`` ``(2, m)``: counts each wheel passed
+    this step): per wheel (left first) with :math:`m > 0` counts, :math:`h = F^{-1}_{B(m,p)}(u_1)`
+    glitches, :math:`k = F^{-1}_{B(h,1/2)}(u_2)` of them doubled counts (+1), the rest missed
+    (−1); :math:`u_1`, :math:`u_2` the robot's next uniforms (:math:`u_2` only when
+    :math:`h > 0`). Returns how many robots have fewer than :data:`GLITCH_RESERVE` left."""
+    low = 0
+    for ci in range(passed.shape[1]):
+        i = ci + i0
+        for w in range(2):
+            m = passed[w, ci]
+            if m <= 0:
+                continue
+            h = _binomial_inverse(u_values[i, u_cursor[i], 0], m, p)
+            u_cursor[i] += 1
+            if h > 0:
+                up = _binomial_inverse(u_values[i, u_cursor[i], 0], h, 0.5)
+                u_cursor[i] += 1
+                glitch[w, i] += 2 * up - h
+        low += 1 if u_cursor[i] > u_values.shape[1] - GLITCH_RESERVE else 0
+    return low
 
 
 @numba.njit(cache=True, error_model="numpy")

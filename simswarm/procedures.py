@@ -109,6 +109,11 @@ class Procedures:
         self.v_sp[i] = self.u_sp[i] = 0.0
         self.integ[:, i] = 0.0
         self.e_prev[:, i] = 0.0
+        # the wheels are at rest: the edge-timed speed starts at 0 from this instant, so the
+        # run does not depend on how long the robot stood idle before it
+        self.v_meas[:, i] = 0.0
+        self.edge_c[:, i] = self.counts_now[:, i]
+        self.edge_t[:, i] = t * 1e-3
         self.line_integ[i] = self.line_prev[i] = self.line_last[i] = 0.0
         self.settle_cnt[i] = 0
         self.last_seen_ms[i] = t

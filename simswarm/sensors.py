@@ -31,7 +31,8 @@ with :math:`c_{ij}` the ink coverage of sensor j of robot i
 :math:`a_{ij} = \bar a + \sigma_{run} z_i + \sigma_{sensor} z_{ij}`, a per-run gain
 :math:`g_{ij} = g(1 + \sigma_g z'_{ij})` (:meth:`LineSensors.draw_lighting`) and per-sample
 noise :math:`\varepsilon \sim N(0, 1)`. Every draw comes from the Generator passed in, a fixed
-number of draws per call.
+number of draws per call (:meth:`LineSensors.read`), or from each robot's own block of draws
+for the robots that are reading (:meth:`LineSensors.read_from`, what the fleet uses).
 
 What the firmware makes of the readings (tick edges, line position) is
 :mod:`odocal.simswarm.detection`.
@@ -51,6 +52,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from odocal.schemas.tracks import Track
 from odocal.simswarm import ink as INK
+from odocal.simswarm.streams import DrawBlocks
 
 FloatArray = NDArray[np.float64]
 N_SENSORS = 5
@@ -312,6 +314,24 @@ class LineSensors:
         offset, gain = (a if a.shape == v.shape else np.broadcast_to(a, v.shape) for a in lighting)
         return _respond(v, gain, offset, noise, self.response.noise_sd)
 
+    def read_from(
+        self,
+        poses: ArrayLike,
+        track_index: int | ArrayLike,
+        lighting: Lighting,
+        noise: DrawBlocks,
+        active: NDArray[np.integer],
+    ) -> FloatArray:
+        """:meth:`read` with each robot's noise from its own stream: robot ``i`` with
+        ``active[i] != 0`` takes the next row of its block in ``noise`` (width 5), the others
+        read without noise and draw nothing. Robots whose block ran out are refilled."""
+        v = self.coverage(poses, track_index)
+        offset, gain = (a if a.shape == v.shape else np.broadcast_to(a, v.shape) for a in lighting)
+        if _respond_rows(v, gain, offset, noise.values, noise.cursor, active,
+                         self.response.noise_sd):  # fmt: skip
+            noise.refill_low(1)
+        return v
+
 
 # --------------------------------------------------------------------------- compiled loops
 # One pass over the samples in machine code (numba): on arrays of 5n samples for 10-1,000
@@ -363,3 +383,22 @@ def _respond(v, gain, offset, noise, noise_sd):
             x = v[i, j] * gain[i, j] + offset[i, j] + noise[i, j] * noise_sd
             v[i, j] = np.rint(min(max(x, 0.0), 1000.0))
     return v
+
+
+@numba.njit(cache=True)
+def _respond_rows(v, gain, offset, values, cursor, active, noise_sd):
+    """:func:`_respond` with robot ``i``'s noise the next row of its block (``values[i,
+    cursor[i]]``) where ``active[i]``, none elsewhere. Returns how many blocks ran out."""
+    empty = 0
+    for i in range(v.shape[0]):
+        on = active[i] != 0
+        c = cursor[i]
+        for j in range(v.shape[1]):
+            x = v[i, j] * gain[i, j] + offset[i, j]
+            if on:
+                x += values[i, c, j] * noise_sd
+            v[i, j] = np.rint(min(max(x, 0.0), 1000.0))
+        if on:
+            cursor[i] = c + 1
+            empty += cursor[i] >= values.shape[1]
+    return empty
