@@ -81,7 +81,7 @@ class DrawBlocks:
         self.refill(i)
 
     def refill(self, i: int) -> None:
-        """A fresh block for robot ``i`` from its stream (what was left of the old one is dropped)."""
+        """A fresh block for robot ``i`` from its stream (the rest of the old one is dropped)."""
         rng = self._rngs[i]
         if rng is None:
             raise RuntimeError(f"robot {i} has no random stream yet (start() it first)")
