@@ -75,6 +75,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from odocal.schemas import scenario as S
+from odocal.simswarm.encoders import GLITCH_RESERVE, apply_glitches
 from odocal.simswarm.streams import DrawBlocks
 
 FloatArray = NDArray[np.float64]
@@ -82,9 +83,9 @@ IntArray = NDArray[np.int64]
 
 #: Full-scale motor command of the Pololu 3pi+ library.
 MOTOR_MAX = 400
-#: Draws per robot and block of the slip and glitch streams, and how many must be left
-#: after a step (a step takes at most 2 slip draws and 4 glitch uniforms per robot).
-SLIP_BLOCK, SLIP_RESERVE, GLITCH_BLOCK, GLITCH_RESERVE = 64, 2, 256, 4
+#: Draws per robot and block of the slip and glitch streams, and how many slip draws must be
+#: left after a step (a step takes at most 2 per robot; glitches: :data:`GLITCH_RESERVE`).
+SLIP_BLOCK, SLIP_RESERVE, GLITCH_BLOCK = 64, 2, 256
 
 
 class PhysicsConfig(msgspec.Struct, frozen=True, kw_only=True):
@@ -277,8 +278,8 @@ class Physics:
             before = np.floor(enc)
             enc += dphi * self._cpr_2pi[c]
             passed = np.abs(np.floor(enc) - before).astype(np.int64)
-            g = self.glitch_draws
-            if _glitches(passed, g.values, g.cursor, cfg.encoder_glitch_rate, self._glitch, i0):
+            g, rate = self.glitch_draws, cfg.encoder_glitch_rate
+            if apply_glitches(passed, g.values, g.cursor, rate, self._glitch, i0):
                 g.refill_low(GLITCH_RESERVE)
         else:
             enc += dphi * self._cpr_2pi[c]
@@ -443,46 +444,6 @@ def _renew_slip(slip_travel, slip_z, slip_length_mm, z_values, z_cursor, i0, i1)
     low = 0
     for i in range(i0, i1):
         low += _renew_one(i, slip_travel, slip_z, slip_length_mm, z_values, z_cursor)
-    return low
-
-
-@numba.njit(cache=True, inline="always")
-def _binomial_inverse(u, m, p):
-    r"""The smallest :math:`h` with :math:`P(B(m, p) \le h) > u` (inversion of the CDF)."""
-    if p >= 1.0:
-        return m
-    pmf = (1.0 - p) ** m
-    cdf = pmf
-    h = 0
-    ratio = p / (1.0 - p)
-    while cdf <= u and h < m:
-        pmf *= (m - h) / (h + 1.0) * ratio
-        h += 1
-        cdf += pmf
-    return h
-
-
-@numba.njit(cache=True)
-def _glitches(passed, u_values, u_cursor, p, glitch, i0):
-    r"""Encoder glitches of robots ``i0 ..`` (``passed`` ``(2, m)``: counts each wheel passed
-    this step): per wheel (left first) with :math:`m > 0` counts, :math:`h = F^{-1}_{B(m,p)}(u_1)`
-    glitches, :math:`k = F^{-1}_{B(h,1/2)}(u_2)` of them doubled counts (+1), the rest missed
-    (−1); :math:`u_1`, :math:`u_2` the robot's next uniforms (:math:`u_2` only when
-    :math:`h > 0`). Returns how many robots have fewer than :data:`GLITCH_RESERVE` left."""
-    low = 0
-    for ci in range(passed.shape[1]):
-        i = ci + i0
-        for w in range(2):
-            m = passed[w, ci]
-            if m <= 0:
-                continue
-            h = _binomial_inverse(u_values[i, u_cursor[i], 0], m, p)
-            u_cursor[i] += 1
-            if h > 0:
-                up = _binomial_inverse(u_values[i, u_cursor[i], 0], h, 0.5)
-                u_cursor[i] += 1
-                glitch[w, i] += 2 * up - h
-        low += 1 if u_cursor[i] > u_values.shape[1] - GLITCH_RESERVE else 0
     return low
 
 

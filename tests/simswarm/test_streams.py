@@ -192,17 +192,20 @@ def test_spin_down_ends_where_coasting_in_steps_ends():
     assert lifted.omega[:, 1].tolist() != coast.omega[:, 1].tolist()  # robot 1 left alone
 
 
+def _lifted_run(start_s: float) -> list[sp.RobotMessage]:
+    """A's circuit run started at ``start_s``, the robot lifted off the line 2 s in."""
+    d = Driver(S.parse_scenario(SCENARIO.format(seed=5, glitch=0.0)))
+    d.until(lambda: d.fleet.t >= start_s)
+    d.fleet.send(A, _run(1, {"procedure": sp.Procedure.CIRCUIT, "direction": 0}))
+    d.until(lambda: d.fleet.t >= start_s + 2.0)
+    d.fleet.physics.place(A, 250.0, 150.0, 0.0)
+    d.until(lambda: d.a_ended(1))
+    return _record_of_a(d.fleet, d.a_messages)["messages"]
+
+
 def test_a_line_lost_abort_comes_as_long_after_the_start_whenever_the_run_starts():
     """Lifted off the line 2 s into its run, the robot aborts after the same time, with the same
     result, whether its run started at a multiple of five control periods or not."""
-    got = []
-    for start_s in (1.0, 7.33):
-        d = Driver(S.parse_scenario(SCENARIO.format(seed=5, glitch=0.0)))
-        d.until(lambda s=start_s: d.fleet.t >= s)
-        d.fleet.send(A, _run(1, {"procedure": sp.Procedure.CIRCUIT, "direction": 0}))
-        d.until(lambda s=start_s: d.fleet.t >= s + 2.0)
-        d.fleet.physics.place(A, 250.0, 150.0, 0.0)  # lifted off the line
-        d.until(lambda: d.a_ended(1))
-        got.append(_record_of_a(d.fleet, d.a_messages)["messages"])
+    got = [_lifted_run(start_s) for start_s in (1.0, 7.33)]
     assert got[0] == got[1]
     assert got[0][-1].kind == sp.EventKind.RUN_ABORT and got[0][-1].arg == sp.AbortReason.LINE_LOST
