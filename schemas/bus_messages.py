@@ -24,7 +24,7 @@ RunId = Annotated[str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Z
 EndOffsetMM = Annotated[float, msgspec.Meta(ge=-10_000.0, le=10_000.0)]
 #: A measured heading change, degrees, wrapped to (−180, 180].
 HeadingDeg = Annotated[float, msgspec.Meta(gt=-180.0, le=180.0)]
-Procedure = Literal["circuit", "linear", "umbmark"]
+Procedure = Literal["circuit", "linear", "umbmark", "umbmark_target"]
 Direction = Literal["ccw", "cw"]
 Edition = Literal["standard", "turtle", "hyper", ""]
 Reading = Annotated[int, msgspec.Meta(ge=0, le=1000)]
@@ -78,6 +78,22 @@ class TickRecord(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     mask: int
 
 
+class CrossingRecord(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One rising edge of one line sensor over the pose target (``umbmark_target``).
+
+    ``fix`` 0 the start fix (leg 1), 1 the end fix (the search after the square); ``line`` the
+    k-th rising edge of this sensor within the fix (from 0); ``sensor`` 0..4 = DN1..DN5;
+    ``counts_left``/``counts_right`` the cumulative encoder counts of the control period whose
+    sample fired the edge (:class:`odocal.schemas.station.Crossing` once split by ``fix``).
+    """
+
+    fix: Annotated[int, msgspec.Meta(ge=0, le=1)]
+    line: Annotated[int, msgspec.Meta(ge=0, le=15)]
+    sensor: Annotated[int, msgspec.Meta(ge=0, le=4)]
+    counts_left: int
+    counts_right: int
+
+
 # --- robot/<id>/info ---------------------------------------------------------------------------
 class RobotInfo(BusMessage, **_tag("RobotInfo", 1)):
     """Reply of ``robot/<id>/info``: who the robot is and what it runs now.
@@ -109,8 +125,10 @@ class RobotInfo(BusMessage, **_tag("RobotInfo", 1)):
 class RunCmd(BusMessage, **_tag("RunCmd", 1)):
     """Drive one run. ``run_id`` is chosen by the caller and names the run on the bus.
 
-    ``procedure``: ``circuit`` (the calibration circuit), ``linear`` (the straight strip) or
-    ``umbmark`` (odometry-driven squares). ``laps``: circuit laps / UMBmark squares (1–10).
+    ``procedure``: ``circuit`` (the calibration circuit), ``linear`` (the straight strip),
+    ``umbmark`` (odometry-driven squares) or ``umbmark_target`` (the square from the station's
+    start S, crossing the pose target slowly on leg 1 and searching for it afterwards; ``size_mm``
+    at least 490). ``laps``: circuit laps / UMBmark squares (1–10).
     ``speed_mm_s``: 10–1000. ``size_mm``: square side, strip length or circuit straight,
     100–5000 mm. ``telemetry_period_ms``: 0 (none) to 60000. ``start_on_button``: wait for the
     robot's button A before driving.
@@ -255,7 +273,9 @@ class RunResult(BusMessage, **_tag("RunResult", 1)):
     robot rebooted mid-run); ``detail`` says more. The partial data is kept.
     ``frames_dropped``: corrupted serial frames the agent dropped while the run was open (a
     completed run with ``frames_dropped > 0`` may miss ticks). ``segments``: circuit sections
-    (empty for linear/UMBmark). ``ticks``: every tick crossing. ``x_mm``, ``y_mm``,
+    (empty for linear/UMBmark). ``ticks``: every tick crossing. ``crossings``: ``umbmark_target``
+    only, every rising edge over the pose target in arrival order (both fixes; a fix may be
+    incomplete: the host decides what it can use). ``x_mm``, ``y_mm``,
     ``theta_rad``: the robot's final odometry pose relative to its start pose (``None`` if the
     Result frame never arrived). ``distance_mm``: linear test only, the odometric forward
     distance between the two ticks, D = π(R_l Δe_l + R_r Δe_r)/C with the parameters in force
@@ -279,6 +299,7 @@ class RunResult(BusMessage, **_tag("RunResult", 1)):
     detail: str = ""
     segments: list[SegmentRecord] = []
     ticks: list[TickRecord] = []
+    crossings: list[CrossingRecord] = []
     n_segments_reported: int = -1
     x_mm: float | None = None
     y_mm: float | None = None

@@ -17,7 +17,8 @@ Host → robot:
 3   ParamsSet   version, wheel_radius_left_um, wheel_radius_right_um, half_wheelbase_um,
                 counts_per_rev_milli (validated by the robot before storing)
 4   Run         run_id (uint32), procedure (:class:`Procedure`), direction (:class:`Direction`),
-                laps, speed_mm_s, size_mm (square side, strip or circuit straight length),
+                laps, speed_mm_s, size_mm (square side, strip or circuit straight length;
+                ``umbmark_target``: the square side, at least :data:`TARGET_MIN_SIDE_MM`),
                 telemetry_period_ms (0 = no telemetry), start_on_button (0 now, 1 wait for
                 button A)
 5   Stop        —
@@ -52,7 +53,32 @@ Robot → host:
                 request could not be trusted, so ``ref_seq`` is 0 (hosts must not match
                 frame errors to requests; they time out and retry)
 25  Ack         ref_seq (for Stop and SetId)
+26  Crossing    run_id, fix (:class:`Fix`), line (the k-th rising edge of this sensor within
+                the fix, from 0), sensor (0..4 = DN1..DN5), counts_left, counts_right (int32
+                cumulative counts of the control period whose sample fired the edge)
 ==  ==========  ======================================================================
+
+The pose-target procedure (``umbmark_target``)
+-----------------------------------------------
+The robot stands at the station's UMBmark start S facing the pose target
+(:mod:`odocal.schemas.station`; target frame: S at the origin, x towards the target). It drives
+the blind UMBmark square as ``umbmark`` does, except on its first leg: from
+:data:`TARGET_SLOW_FROM_MM` of odometric progress to the leg's end it drives at
+:data:`TARGET_SPEED_MM_S` and reports every rising edge of each of the five sensors as a
+``Crossing`` with ``fix`` 0 (the *start* fix). After the last turn (back at S by odometry, facing
+the target) it **searches**: forward at :data:`TARGET_SPEED_MM_S` under heading hold, reporting
+rising edges with ``fix`` 1, until every sensor has seen :data:`TARGET_LINES` lines (then it
+stops: ``Result`` ok) or it has travelled :data:`SEARCH_MAX_MM` (then ``Result`` aborted and
+``Event(run_abort, target_not_found)``). Edges follow the tick rule: a reading rises through the
+threshold, re-arms at or below threshold − hysteresis, and the first sample of each fix sets the
+state without an edge. Why these numbers: the default target's first leading edge is 270.5 mm
+past S and its last 470.5 mm; a sensor 38 mm ahead of the axle meets them at 232.5 mm and
+432.5 mm of axle travel, so a robot slowing from 70 mm/s (10 mm at 200 mm/s²) from 180 mm has
+crossed 40 mm at 30 mm/s before the first edge, and the 500 mm leg ends 67 mm past the last one
+(the square must be at least :data:`TARGET_MIN_SIDE_MM`). From any search start the target
+serves (|x|, |y| ≤ 200 mm, |θ| ≤ 15°) the last line is at most 690 mm of travel away, so
+750 mm is enough, and short of wandering off the station. The pose fix needs 30 mm/s
+(``notes/station.md``).
 """
 
 from __future__ import annotations
@@ -65,6 +91,18 @@ import msgspec
 from odocal.schemas import params as P
 
 PROTOCOL_VERSION = 1
+
+#: ``umbmark_target``: crossing speed over the pose target (start fix on leg 1, and the search).
+TARGET_SPEED_MM_S = 30
+#: ``umbmark_target``: odometric progress along leg 1 from which the robot slows to
+#: :data:`TARGET_SPEED_MM_S` and records the start fix (to the leg's end).
+TARGET_SLOW_FROM_MM = 180
+#: ``umbmark_target``: the smallest square side (the target must lie within leg 1).
+TARGET_MIN_SIDE_MM = 490
+#: ``umbmark_target``: lines per sensor that complete the end fix (the target's three).
+TARGET_LINES = 3
+#: ``umbmark_target``: the search gives up (``target_not_found``) after this much travel.
+SEARCH_MAX_MM = 750
 
 U8 = Annotated[int, msgspec.Meta(ge=0, le=0xFF)]
 U16 = Annotated[int, msgspec.Meta(ge=0, le=0xFFFF)]
@@ -88,6 +126,7 @@ class Procedure(IntEnum):
     CIRCUIT = 0
     LINEAR = 1
     UMBMARK = 2
+    UMBMARK_TARGET = 3
 
 
 class Direction(IntEnum):
@@ -128,6 +167,7 @@ class AbortReason(IntEnum):
     LINE_LOST = 2
     TIMEOUT = 3
     POWER = 4
+    TARGET_NOT_FOUND = 5
 
 
 class SegmentKind(IntEnum):
@@ -138,6 +178,13 @@ class SegmentKind(IntEnum):
 class RunStatus(IntEnum):
     OK = 0
     ABORTED = 1
+
+
+class Fix(IntEnum):
+    """Which pose fix a ``Crossing`` belongs to (``umbmark_target``)."""
+
+    START = 0
+    END = 1
 
 
 class ErrorCode(IntEnum):
@@ -173,7 +220,7 @@ class ParamsSet(SerialMessage, tag=3):
 
 class Run(SerialMessage, tag=4):
     run_id: U32
-    procedure: Annotated[int, msgspec.Meta(ge=0, le=2)]
+    procedure: Annotated[int, msgspec.Meta(ge=0, le=3)]
     direction: Annotated[int, msgspec.Meta(ge=0, le=1)]
     laps: Annotated[int, msgspec.Meta(ge=1, le=10)] = 1
     speed_mm_s: Annotated[int, msgspec.Meta(ge=10, le=1000)] = 70
@@ -253,7 +300,7 @@ class Segment(SerialMessage, tag=22):
 
 class Result(SerialMessage, tag=23):
     run_id: U32
-    procedure: Annotated[int, msgspec.Meta(ge=0, le=2)]
+    procedure: Annotated[int, msgspec.Meta(ge=0, le=3)]
     status: Annotated[int, msgspec.Meta(ge=0, le=1)]
     n_segments: U8
     x_um: I32
@@ -271,8 +318,19 @@ class Ack(SerialMessage, tag=25):
     ref_seq: U16
 
 
+class Crossing(SerialMessage, tag=26):
+    run_id: U32
+    fix: Annotated[int, msgspec.Meta(ge=0, le=1)]
+    line: Annotated[int, msgspec.Meta(ge=0, le=15)]
+    sensor: Annotated[int, msgspec.Meta(ge=0, le=4)]
+    counts_left: I32
+    counts_right: I32
+
+
 HostMessage = HelloReq | ParamsGet | ParamsSet | Run | Stop | SetId
-RobotMessage = Hello | Params | Accept | Reject | Telemetry | Event | Segment | Result | Error | Ack
+RobotMessage = (
+    Hello | Params | Accept | Reject | Telemetry | Event | Segment | Result | Error | Ack | Crossing
+)
 Message = HostMessage | RobotMessage
 MESSAGE_TYPES: tuple[type[SerialMessage], ...] = (
     HelloReq,
@@ -291,4 +349,5 @@ MESSAGE_TYPES: tuple[type[SerialMessage], ...] = (
     Result,
     Error,
     Ack,
+    Crossing,
 )

@@ -32,7 +32,9 @@ with ``Ack`` whether or not a run is in progress.
 A run: ``Run`` → ``Accept`` | ``Reject`` → ``Event(run_start)`` → ``Telemetry``… and
 ``Event(tick)``… → per circuit section one ``Segment`` (straight 0, turn 1, straight 2) and an
 ``Event(segment_end)`` → ``Result`` → ``Event(run_end)``. An aborted run ends with
-``Event(run_abort)`` and a ``Result`` with status ``aborted``.
+``Event(run_abort)`` and a ``Result`` with status ``aborted``. The pose-target procedure
+(``umbmark_target``) adds a ``Crossing`` per rising edge of a sensor over the target, sent as it
+happens, between ``Event(run_start)`` and ``Result``.
 
 Robustness: :class:`FrameDecoder` never raises on input. Bad COBS, bad CRC, truncated, oversize,
 unknown type or a payload that does not match its message's schema are dropped and counted in
@@ -52,15 +54,22 @@ from odocal.schemas import params as P
 from odocal.schemas.serial_messages import (
     MESSAGE_TYPES,
     PROTOCOL_VERSION,
+    SEARCH_MAX_MM,
+    TARGET_LINES,
+    TARGET_MIN_SIDE_MM,
+    TARGET_SLOW_FROM_MM,
+    TARGET_SPEED_MM_S,
     AbortReason,
     Accept,
     Ack,
+    Crossing,
     Direction,
     Edition,
     Error,
     ErrorCode,
     Event,
     EventKind,
+    Fix,
     Hello,
     HelloReq,
     HostMessage,
@@ -88,6 +97,7 @@ __all__ = [
     "AbortReason",
     "Accept",
     "Ack",
+    "Crossing",
     "DELIMITER",
     "DecoderStats",
     "Direction",
@@ -96,6 +106,7 @@ __all__ = [
     "ErrorCode",
     "Event",
     "EventKind",
+    "Fix",
     "FrameDecoder",
     "FrameError",
     "Hello",
@@ -116,12 +127,17 @@ __all__ = [
     "RobotState",
     "Run",
     "RunStatus",
+    "SEARCH_MAX_MM",
     "Segment",
     "SegmentKind",
     "SeqCounter",
     "SerialMessage",
     "SetId",
     "Stop",
+    "TARGET_LINES",
+    "TARGET_MIN_SIDE_MM",
+    "TARGET_SLOW_FROM_MM",
+    "TARGET_SPEED_MM_S",
     "Telemetry",
     "crc16",
     "decode_frame",

@@ -77,7 +77,7 @@ MESSAGES = st.one_of(
         sp.Run,
         seq=u16,
         run_id=u32,
-        procedure=st.integers(0, 2),
+        procedure=st.integers(0, 3),
         direction=st.integers(0, 1),
         laps=st.integers(1, 10),
         speed_mm_s=st.integers(10, 1000),
@@ -136,7 +136,7 @@ MESSAGES = st.one_of(
         sp.Result,
         seq=u16,
         run_id=u32,
-        procedure=st.integers(0, 2),
+        procedure=st.integers(0, 3),
         status=st.integers(0, 1),
         n_segments=st.integers(0, 255),
         x_um=i32,
@@ -146,6 +146,16 @@ MESSAGES = st.one_of(
     ),
     st.builds(sp.Error, seq=u16, ref_seq=u16, code=st.integers(0, 255)),
     st.builds(sp.Ack, seq=u16, ref_seq=u16),
+    st.builds(
+        sp.Crossing,
+        seq=u16,
+        run_id=u32,
+        fix=st.integers(0, 1),
+        line=st.integers(0, 15),
+        sensor=st.integers(0, 4),
+        counts_left=i32,
+        counts_right=i32,
+    ),
 )
 
 
@@ -231,3 +241,56 @@ def test_params_wire_round_trip_and_bounds():
     bad = sp.Params(seq=0, ref_seq=0, **{**w, "half_wheelbase_um": 70000})
     with pytest.raises(P.ParamsError, match="half_wheelbase_mm"):
         sp.params_from_wire(bad)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("fix", 2), ("line", 16), ("sensor", 5), ("sensor", -1), ("run_id", -1)],
+)
+def test_crossing_fields_out_of_range_are_bad_payload(field, value):
+    fields = {"fix": 0, "line": 0, "sensor": 0, "run_id": 1}
+    fields[field] = value
+    row = [26, 1, fields["run_id"], fields["fix"], fields["line"], fields["sensor"], 10, 20]
+    payload = msgspec.msgpack.encode(row)
+    frame = cobs.encode(payload + sp.crc16(payload).to_bytes(2, "big")) + b"\x00"
+    dec = sp.FrameDecoder()
+    assert dec.feed(frame) == []
+    assert dec.stats.bad_payload == 1
+
+
+def test_procedure_and_abort_codes_of_the_pose_target_procedure():
+    assert sp.Procedure.UMBMARK_TARGET == 3 and sp.AbortReason.TARGET_NOT_FOUND == 5
+    assert (sp.Fix.START, sp.Fix.END) == (0, 1)
+    assert sp.Crossing.__struct_config__.tag == 26
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.convert([4, 0, 1, 4, 0], sp.Message)  # no procedure 4
+
+
+@pytest.mark.parametrize("offsets", [[[38.0, y] for y in (24, 9.5, 0, -9.5, -24)],
+                                     [[26, 33], [40, 11], [40, 0], [40, -11], [26, -33]]],
+                         ids=["scenario", "board"])  # fmt: skip
+def test_target_constants_fit_the_default_station(offsets):
+    """The firmware's fixed constants against the printed geometry (schemas.station): the start
+    fix is crossed at the target speed, within leg 1; the search reaches the last line."""
+    import itertools
+    import math
+
+    from odocal.schemas.station import Station, sensor_crossings
+
+    station = Station()
+    target = station.target
+    decel_mm = (70.0**2 - sp.TARGET_SPEED_MM_S**2) / (2 * 200.0)  # from 70 mm/s at 200 mm/s²
+    assert station.square_side_mm >= sp.TARGET_MIN_SIDE_MM
+    assert target.ink_extent()[1].max() <= sp.TARGET_MIN_SIDE_MM
+    # leaving S (placed or arrived within 10 mm and 3°): slow well before the first edge, every
+    # edge before the end of the shortest leg 1 allowed
+    for x, y, deg in itertools.product((-10, 10), (-10, 10), (-3, 3)):
+        travel, _ = sensor_crossings(target, (x, y, math.radians(deg)), offsets)
+        assert travel.min() + x >= sp.TARGET_SLOW_FROM_MM + decel_mm + 25
+        assert travel.max() + x <= sp.TARGET_MIN_SIDE_MM - 40
+    # the search from anywhere the target serves reaches every sensor's last line in range
+    worst = 0.0
+    for x, y, deg in itertools.product((-200, 200), (-200, 200), (-15, 15)):
+        travel, _ = sensor_crossings(target, (x, y, math.radians(deg)), offsets)
+        worst = max(worst, travel.max())
+    assert worst + 20 <= sp.SEARCH_MAX_MM
