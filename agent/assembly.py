@@ -17,6 +17,7 @@ PROCEDURE = {
     sp.Procedure.CIRCUIT: "circuit",
     sp.Procedure.LINEAR: "linear",
     sp.Procedure.UMBMARK: "umbmark",
+    sp.Procedure.UMBMARK_TARGET: "umbmark_target",
 }
 PROCEDURE_CODE = {v: k for k, v in PROCEDURE.items()}
 DIRECTION = {sp.Direction.CCW: "ccw", sp.Direction.CW: "cw"}
@@ -40,6 +41,7 @@ ABORT_REASON = {
     sp.AbortReason.LINE_LOST: "line_lost",
     sp.AbortReason.TIMEOUT: "timeout",
     sp.AbortReason.POWER: "power",
+    sp.AbortReason.TARGET_NOT_FOUND: "target_not_found",
 }
 SEGMENT_KIND = {sp.SegmentKind.STRAIGHT: "straight", sp.SegmentKind.TURN: "turn"}
 REJECT_CODE = {
@@ -94,10 +96,12 @@ def event_to_bus(
 class RunAssembly:
     """Collects one run's frames (by serial run id) until it can be published as a RunResult.
 
-    The robot sends ``Event(run_start)``, ticks, ``Segment``\\ s with ``Event(segment_end)``,
-    then ``Result`` and ``Event(run_end)`` (an aborted run: ``Event(run_abort)``, ``Result``
-    aborted). :meth:`finish` builds the :class:`~odocal.schemas.bus.RunResult`: ``completed``
-    only if the Result said ok and every segment it announced arrived.
+    The robot sends ``Event(run_start)``, ticks, ``Segment``\\ s with ``Event(segment_end)``
+    (``umbmark_target``: ``Crossing``\\ s), then ``Result`` and ``Event(run_end)`` (an aborted
+    run: ``Event(run_abort)``, ``Result`` aborted). :meth:`finish` builds the
+    :class:`~odocal.schemas.bus.RunResult`: ``completed`` only if the Result said ok and every
+    segment it announced arrived. Crossings are kept in arrival order whatever the fixes hold
+    (a fix with fewer than the target's lines, or an aborted search, is the host's to judge).
     """
 
     robot_id: str
@@ -114,6 +118,7 @@ class RunAssembly:
     counts_end: tuple[int, int] | None = None
     ticks: list[B.TickRecord] = field(default_factory=list)
     segments: dict[int, B.SegmentRecord] = field(default_factory=dict)
+    crossings: list[B.CrossingRecord] = field(default_factory=list)
     result: sp.Result | None = None
     robot_abort: str = ""
     ended: bool = False  # run_end or run_abort seen
@@ -164,6 +169,18 @@ class RunAssembly:
             duration_ms=seg.duration_ms,
         )
 
+    def on_crossing(self, c: sp.Crossing, now: float) -> None:
+        self.last_frame_unix_s = now
+        self.crossings.append(
+            B.CrossingRecord(
+                fix=c.fix,
+                line=c.line,
+                sensor=c.sensor,
+                counts_left=c.counts_left,
+                counts_right=c.counts_right,
+            )
+        )
+
     def on_result(self, res: sp.Result, now: float) -> None:
         self.last_frame_unix_s = now
         self.result = res
@@ -208,6 +225,7 @@ class RunAssembly:
             detail=detail or (self.missing() if status == "aborted" else ""),
             segments=[self.segments[i] for i in sorted(self.segments)],
             ticks=list(self.ticks),
+            crossings=list(self.crossings),
             n_segments_reported=res.n_segments if res is not None else -1,
             x_mm=res.x_um / 1000 if res is not None else None,
             y_mm=res.y_um / 1000 if res is not None else None,

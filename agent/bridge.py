@@ -339,6 +339,10 @@ class Agent:
             run = self.runs.for_serial(msg.run_id)
             if run is not None:
                 run.on_segment(msg, now)
+        elif isinstance(msg, sp.Crossing):
+            run = self.runs.for_serial(msg.run_id)
+            if run is not None:
+                run.on_crossing(msg, now)
         elif isinstance(msg, sp.Result):
             run = self.runs.for_serial(msg.run_id)
             if run is not None:

@@ -30,16 +30,23 @@ wheelbase :math:`L`):
    fresh takes its state from this sample without an edge), leg done
    (:math:`r \le` tolerance), turn done (:math:`|e| \le \max(tol, t_{coast}\dot\theta)` or
    overshot), settled (both speeds below the threshold with zero set-points for ``settle_steps``
-   periods), line lost (checked every 5 periods).
+   periods), line lost (checked every 5 periods); while a robot records a pose fix
+   (``xing_on``, from ``slow_from`` of progress along its leg) the rising edges of all five
+   sensors by the same rule (their own armed state ``xlow``, fresh at the fix's first sample).
+
+On a leg the forward speed is capped at the target speed ``slow_speed`` once the progress along
+the leg :math:`\ell - r` reaches ``slow_from`` (``umbmark_target``: the pose target's stretch of
+leg 1 and the search; :math:`+\infty` elsewhere).
 
 Where the firmware's vectorised numpy version updated a block's state for every robot whenever
 any robot was in that mode (line memory, tick detectors, settle counters), this does the same,
 so the two agree robot for robot; such state is reset before it is next used.
 
 Event bits (``events``): :data:`EV_TICK_LEFT`, :data:`EV_TICK_RIGHT` (DN1, DN5 rising edge while
-the run uses ticks), :data:`EV_LEG_DONE`, :data:`EV_TURN_DONE`, :data:`EV_SETTLED`,
-:data:`EV_LINE_LOST`; :data:`EV_DEADLINE` (the run's deadline passed), :data:`EV_TELEMETRY`
-(telemetry due).
+the run uses ticks), :data:`EV_CROSS0` shifted by the sensor index (DN1..DN5 rising edges while
+a pose fix records: the bits of :data:`EV_CROSS_ALL`), :data:`EV_LEG_DONE`,
+:data:`EV_TURN_DONE`, :data:`EV_SETTLED`, :data:`EV_LINE_LOST`; :data:`EV_DEADLINE` (the run's
+deadline passed), :data:`EV_TELEMETRY` (telemetry due).
 """
 
 from __future__ import annotations
@@ -53,6 +60,8 @@ EV_TICK_LEFT, EV_TICK_RIGHT, EV_LEG_DONE, EV_TURN_DONE, EV_SETTLED, EV_LINE_LOST
     1, 2, 4, 8, 16, 32,
 )  # fmt: skip
 EV_DEADLINE, EV_TELEMETRY = 64, 128  # the run's deadline passed; telemetry is due
+EV_CROSS0 = 256  # sensor j's rising edge over the pose target: EV_CROSS0 << j
+EV_CROSS_ALL = 31 * EV_CROSS0
 _LINE, _HEADING, _TURN = 1, 2, 3  # procedures.STEER_*
 _CRUISE, _LEG = 1, 2  # procedures.V_*
 _C_LEG, _C_TURN, _C_SETTLE = 1, 2, 3  # procedures.CHECK_*
@@ -72,9 +81,9 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
         calibrated readings ``(n, 5)``.
     gates
         ``(step, period_ms, n_run, any_line, all_line, any_heading, any_check_leg, any_turn,
-        any_check_turn, any_leg, any_ticks, any_settle, check_lost)``: the control step and
-        period (a robot's clock is ``(step - boot_step) × period_ms``), how many robots run,
-        and which blocks run (a block no robot needs is skipped).
+        any_check_turn, any_leg, any_ticks, any_settle, check_lost, any_xing)``: the control
+        step and period (a robot's clock is ``(step - boot_step) × period_ms``), how many robots
+        run, and which blocks run (a block no robot needs is skipped).
     consts
         Firmware constants (:meth:`Firmware._kernel_consts`).
     commands, events
@@ -90,12 +99,12 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
      travel, v_meas, edge_t, line_last, line_prev, line_integ, last_seen_ms, leg_x0, leg_y0,
      leg_dx, leg_dy, leg_len, h_target, turn_sign, speed, half_wheelbase, v_sp, u_sp, integ,
      e_prev, settle_cnt, deadline_ms, telem_next, uses_ticks, low, fresh,
-     inner_y) = state  # fmt: skip
+     inner_y, xing_on, xlow, xfresh, slow_from) = state  # fmt: skip
     (step, period_ms, n_run, any_line, all_line, any_heading, any_check_leg, any_turn,
-     any_check_turn, any_leg, any_ticks, any_settle, check_lost) = gates  # fmt: skip
+     any_check_turn, any_leg, any_ticks, any_settle, check_lost, any_xing) = gates  # fmt: skip
     (dt, speed_filter, line_floor, line_seen, kp_l, ki_l, kd_l, heading_kp, cross_k, turn_speed,
      accel, kp_w, ki_w, kd_w, motor_max, top_speed, leg_tol, turn_tol, turn_coast, settle_speed,
-     settle_steps, line_lost_ms, rise, fall) = consts  # fmt: skip
+     settle_steps, line_lost_ms, rise, fall, slow_speed) = consts  # fmt: skip
     n = t_ms.shape[0]
     flagged = 0
     a_dt = accel * dt
@@ -187,6 +196,8 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
             vt = speed[i]
         elif any_leg and vmode[i] == _LEG:
             vt = min(speed[i], math.sqrt((2.0 * accel) * max(rem_leg, 0.0)))
+            if leg_len[i] - rem_leg >= slow_from[i]:
+                vt = min(vt, slow_speed)
         v_sp[i] += min(max(vt - v_sp[i], -a_dt), a_dt)
         # 5. wheel-speed PID with feed-forward; a zero set-point brakes (command 0)
         running = mode[i] == _RUNNING
@@ -216,6 +227,17 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
                 if v <= fall:
                     low[i, k] = True
             fresh[i] = False
+        if any_xing and xing_on[i] and leg_len[i] - rem_leg >= slow_from[i]:
+            for j in range(5):
+                v = readings[i, j]
+                if xfresh[i]:
+                    xlow[i, j] = v < rise
+                if xlow[i, j] and v >= rise:
+                    xlow[i, j] = False
+                    ev |= EV_CROSS0 << j
+                if v <= fall:
+                    xlow[i, j] = True
+            xfresh[i] = False
         if any_check_leg and check[i] == _C_LEG and rem_leg <= leg_tol:
             ev |= EV_LEG_DONE
         if any_check_turn and check[i] == _C_TURN:

@@ -31,11 +31,13 @@ Control loop (every ``motion.control_period_ms``, default 10 ms), vectorised ove
    cleared, and a command never opposes its set-point's sign (at a few mm/s the edge-timed
    speed lags by a count period, and an active reverse would back the wheel up).
 
-Procedures (``Run.procedure``: circuit, linear, umbmark) are described in
+Procedures (``Run.procedure``: circuit, linear, umbmark, umbmark_target) are described in
 :mod:`odocal.simswarm.procedures`. Runs abort with ``Result(status=aborted)`` then
 ``Event(run_abort, reason)``: ``Stop``, the line lost for :attr:`FirmwareConfig.line_lost_ms`,
-or a timeout (three times the expected duration plus 10 s). ``Run`` with ``laps != 1`` for
-circuit or linear is rejected (bad argument); any message while busy that needs an idle robot
+or a timeout (three times the expected duration plus 10 s); ``umbmark_target`` also with
+``target_not_found``. ``Run`` with ``laps != 1`` for circuit or linear, or ``umbmark_target``
+with a side below :data:`~odocal.schemas.serial_protocol.TARGET_MIN_SIDE_MM`, is rejected (bad
+argument); any message while busy that needs an idle robot
 (``Run``, ``ParamsSet``) is answered with ``Reject(busy)`` / ``Error(bad_state)``.
 
 Cost: every step is one compiled loop over the robots (:mod:`odocal.simswarm.control_loop`);
@@ -62,6 +64,8 @@ from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
 from odocal.simswarm import sensors as SN
 from odocal.simswarm.control_loop import (
+    EV_CROSS0,
+    EV_CROSS_ALL,
     EV_LEG_DONE,
     EV_LINE_LOST,
     EV_SETTLED,
@@ -299,6 +303,11 @@ class Firmware(HostLink, Procedures):
         self.telem_next = np.full(n, NEVER)
         self.crossing_end = np.full(n, -1.0)
         self.uses_ticks = np.zeros(n, dtype=bool)
+        # pose-fix edges of all five sensors (umbmark_target), and the leg's slow stretch
+        self.xing_on = np.zeros(n, dtype=bool)
+        self.xlow = np.zeros((n, 5), dtype=bool)
+        self.xfresh = np.ones(n, dtype=bool)
+        self.slow_from = np.full(n, np.inf)
         self.readings = z((n, 5))
         self.t_ms = zi(n, dtype=np.int64)
         self.commands = z((2, n))
@@ -313,6 +322,7 @@ class Firmware(HostLink, Procedures):
         self._cc = np.bincount(self.check, minlength=4).tolist()
         self._any_leg = bool((self.vmode == V_LEG).any())
         self._any_ticks = bool(self.uses_ticks.any())
+        self._any_xing = bool(self.xing_on.any())
 
     def reset_edges(self, i: int) -> None:
         """Forget robot ``i``'s tick-sensor state: its next sample sets it without an edge."""
@@ -330,7 +340,7 @@ class Firmware(HostLink, Procedures):
             self.leg_dy, self.leg_len, self.h_target, self.turn_sign, self.speed,
             self.half_wheelbase, self.v_sp, self.u_sp, self.integ, self.e_prev, self.settle_cnt,
             self.deadline_ms, self.telem_next, self.uses_ticks, self._low, self._fresh,
-            self._inner_y,
+            self._inner_y, self.xing_on, self.xlow, self.xfresh, self.slow_from,
         )  # fmt: skip
 
     def _kernel_consts(self) -> tuple:
@@ -342,7 +352,7 @@ class Firmware(HostLink, Procedures):
             *map(float, cfg.wheel_pid), float(MOTOR_MAX), cfg.top_speed_mm_s,
             cfg.leg_tolerance_mm, cfg.turn_tolerance_rad, cfg.turn_coast_s,
             cfg.settle_speed_mm_s, int(cfg.settle_steps), int(cfg.line_lost_ms),
-            float(self._rise), float(self._fall),
+            float(self._rise), float(self._fall), float(sp.TARGET_SPEED_MM_S),
         )  # fmt: skip
 
     def control(
@@ -378,7 +388,7 @@ class Firmware(HostLink, Procedures):
             int(step), self.config.control_period_ms, self._n_run, sc[STEER_LINE] > 0,
             sc[STEER_LINE] == self.n, sc[STEER_HEADING] > 0, cc[CHECK_LEG] > 0,
             sc[STEER_TURN] > 0, cc[CHECK_TURN] > 0, self._any_leg, self._any_ticks,
-            cc[CHECK_SETTLE] > 0, sc[STEER_LINE] > 0 and step % 5 == 0,
+            cc[CHECK_SETTLE] > 0, sc[STEER_LINE] > 0 and step % 5 == 0, self._any_xing,
         )  # fmt: skip
         flagged = control_period(
             self._state, hw_counts, edge_age, readings, gates, self._consts,
@@ -399,13 +409,15 @@ class Firmware(HostLink, Procedures):
     def _handle(self, i: int, bits: int) -> None:
         if bits & (EV_TICK_LEFT | EV_TICK_RIGHT):
             self._on_tick(i, bits & (EV_TICK_LEFT | EV_TICK_RIGHT))
+        if bits & EV_CROSS_ALL:
+            self._on_crossings(i, (bits & EV_CROSS_ALL) // EV_CROSS0)
         if self.mode[i] != RUNNING:
             return
         if self.t_ms[i] >= self.deadline_ms[i]:
             self._abort(i, sp.AbortReason.TIMEOUT)
         elif bits & EV_LINE_LOST:
             self._abort(i, sp.AbortReason.LINE_LOST)
-        elif bits & EV_LEG_DONE:
+        elif bits & EV_LEG_DONE and self.check[i] == CHECK_LEG:  # (a complete fix stopped it)
             self._on_leg_done(i)
         elif bits & EV_TURN_DONE:
             self._on_turn_done(i)

@@ -11,7 +11,9 @@ A mixin of :class:`odocal.simswarm.firmware.Firmware`; every method acts on one 
   answered with ``Params`` read back from EEPROM.
 * ``Run`` → ``Reject(busy)`` unless idle — but a retransmission (the ``run_id`` of the run in
   progress) is answered with ``Accept`` again and the run goes on — ``Reject(bad_argument)``
-  for ``laps != 1`` on the circuit or the strip, else ``Accept`` then ``Event(run_start)``
+  for ``laps != 1`` on the circuit or the strip and for ``umbmark_target`` with a side shorter
+  than :data:`~odocal.schemas.serial_protocol.TARGET_MIN_SIDE_MM` (the target would not lie
+  within leg 1), else ``Accept`` then ``Event(run_start)``
   (or ``Event(waiting_button)`` until button A).
 * ``Stop`` → ``Ack`` (and the run in progress aborts); ``SetId`` → stored, ``Ack``.
 * A robot→host message sent to the robot → ``Error(unknown_type)``; an undecodable frame →
@@ -194,7 +196,10 @@ class HostLink:
                 self.send(i, sp.Accept(seq=self._next_seq(i), ref_seq=run.seq, run_id=run.run_id))
                 return None
             return reject(sp.RejectReason.BUSY)
-        if run.procedure != sp.Procedure.UMBMARK and run.laps != 1:
+        squares = (sp.Procedure.UMBMARK, sp.Procedure.UMBMARK_TARGET)
+        if run.procedure not in squares and run.laps != 1:
+            return reject(sp.RejectReason.BAD_ARGUMENT)
+        if run.procedure == sp.Procedure.UMBMARK_TARGET and run.size_mm < sp.TARGET_MIN_SIDE_MM:
             return reject(sp.RejectReason.BAD_ARGUMENT)
         self.send(i, sp.Accept(seq=self._next_seq(i), ref_seq=run.seq, run_id=run.run_id))
         t = int(self.t_ms[i])

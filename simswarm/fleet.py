@@ -41,14 +41,18 @@ import numpy as np
 
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
-from odocal.schemas import tracks as T
 from odocal.simswarm import sensors as SN
 from odocal.simswarm.firmware import Firmware, FirmwareConfig, FirmwareHooks, geometry_from_scenario
 from odocal.simswarm.operator import SerialRunMeasurement, SimOperator
 from odocal.simswarm.physics import Physics, PhysicsConfig, physics_from_truths
 from odocal.simswarm.serial_ports import FrameHook, SerialPorts
 from odocal.simswarm.truth import TruthRecorder
-from odocal.simswarm.world import TRACK_OF_PROCEDURE, Placements, tracks_from_scenario
+from odocal.simswarm.world import (
+    TRACK_OF_PROCEDURE,
+    Placements,
+    nominal_start,
+    tracks_from_scenario,
+)
 
 PHYSICS_STREAM, SENSOR_STREAM, OPERATOR_STREAM = 1, 2, 3
 
@@ -197,7 +201,7 @@ class Fleet(FirmwareHooks):
     def run_accepted(self, i: int, run: sp.Run) -> None:
         """Hook: the operator puts the robot on the procedure's track (with placement error)."""
         k = TRACK_OF_PROCEDURE[sp.Procedure(run.procedure)]
-        nominal = np.asarray(self.tracks[k].start_pose(T.direction_of(run.direction)), float)
+        nominal = nominal_start(self.tracks[k], run.direction)
         pose = self.operator.place(nominal)
         self.placements.put(i, k, nominal)
         self.truth.run_started(i, run.run_id)

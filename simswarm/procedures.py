@@ -23,6 +23,26 @@ Odometry is zeroed at the start. Corners :math:`(0,0), (S,0), (S,\pm S), (0,\pm 
 heading :math:`\pm k\pi/2`, stops at the corner (trapezoidal profile on the odometric distance
 along the leg), waits until at rest, turns on the spot to :math:`\pm(k+1)\pi/2`, waits until at
 rest. After ``4·laps`` legs and turns it faces its start heading at its internal origin.
+
+UMBmark from the pose target (``umbmark_target``)
+-------------------------------------------------
+The same square from the station's start S (:mod:`odocal.schemas.station`), with two pose fixes
+(:mod:`odocal.schemas.serial_messages` says why the numbers):
+
+* **start fix**, on leg 1 (the run's first leg only): from
+  :data:`~odocal.schemas.serial_protocol.TARGET_SLOW_FROM_MM` of progress to the leg's end the
+  speed is capped at :data:`~odocal.schemas.serial_protocol.TARGET_SPEED_MM_S` and every rising
+  edge of each of the five sensors is sent at once as ``Crossing(fix=0, line=k, sensor=j)``,
+  ``k`` counting that sensor's edges in the fix (edges past line 15 are not sent);
+* **end fix**, after the last turn has settled: the **search**, a leg from where the odometry
+  says the robot is, along its start heading, at the target speed, with ``fix=1`` edges from its
+  first sample; when every sensor has seen
+  :data:`~odocal.schemas.serial_protocol.TARGET_LINES` lines the robot stops, settles and
+  finishes (``Result`` ok, the final odometry pose); a search that reaches
+  :data:`~odocal.schemas.serial_protocol.SEARCH_MAX_MM` aborts with ``target_not_found``.
+
+Each fix's edge detectors start fresh (the first sample sets the state without an edge), as the
+tick detector does at a run's start.
 """
 
 from __future__ import annotations
@@ -43,6 +63,7 @@ CHECK_NONE, CHECK_LEG, CHECK_TURN, CHECK_SETTLE = 0, 1, 2, 3
 # robot states as plain ints (IntEnum attribute access is slow in the hot path)
 IDLE, RUNNING, WAITING = 0, 1, 2
 NEVER = np.iinfo(np.int64).max
+MAX_LINE = 15  # the highest line index a Crossing carries
 
 
 @dataclass
@@ -57,6 +78,9 @@ class RunContext:
     leg: int = 0
     after_settle: str = ""
     distance_um: int = 0
+    fix: int = -1  # the pose fix recording (umbmark_target), -1 none
+    searching: bool = False
+    lines: list[int] = field(default_factory=lambda: [0] * 5)  # edges per sensor in the fix
 
 
 def clamp_i32(v: float) -> int:
@@ -115,8 +139,11 @@ class Procedures:
         self.crossing_end[i] = -1.0
         self.reset_edges(i)  # the first sample sets the state without an edge
         v = max(run.speed_mm_s, 1)
-        if run.procedure == sp.Procedure.UMBMARK:
+        if run.procedure in (sp.Procedure.UMBMARK, sp.Procedure.UMBMARK_TARGET):
             expect = run.laps * (4 * run.size_mm / v + 4 * (math.pi / 2) * 42.7 / 40.0 + 8.0)
+            if run.procedure == sp.Procedure.UMBMARK_TARGET:  # the slow stretch, the search
+                slow = run.size_mm - sp.TARGET_SLOW_FROM_MM
+                expect += (slow + sp.SEARCH_MAX_MM) / sp.TARGET_SPEED_MM_S + 2.0
             self.uses_ticks[i] = False
             self._leg(i, 0)
         else:
@@ -132,6 +159,7 @@ class Procedures:
         self.hooks.run_started(i, run)
 
     def _idle(self, i: int) -> None:
+        self._record_fix(i, -1)
         self._set_mode(i, IDLE)
         self._set_phase(i, STEER_NONE, V_STOP, CHECK_NONE)
         self.v_sp[i] = self.u_sp[i] = 0.0
@@ -193,6 +221,8 @@ class Procedures:
         self.leg_len[i] = side
         self.h_target[i] = sgn * (math.pi / 2) * k
         self._set_phase(i, STEER_HEADING, V_LEG, CHECK_LEG)
+        if ctx.run.procedure == sp.Procedure.UMBMARK_TARGET and k == 0:
+            self._record_fix(i, sp.Fix.START, sp.TARGET_SLOW_FROM_MM)
 
     def _settle(self, i: int, then: str, steer: int) -> None:
         ctx = self.ctx[i]
@@ -207,13 +237,23 @@ class Procedures:
         self._set_phase(i, STEER_TURN, V_STOP, CHECK_TURN)
 
     def _on_leg_done(self, i: int) -> None:
+        ctx = self.ctx[i]
+        assert ctx is not None
+        if ctx.searching:
+            self._abort(i, sp.AbortReason.TARGET_NOT_FOUND)
+            return
+        self._record_fix(i, -1)
         self._settle(i, "turn", STEER_HEADING)
 
     def _on_turn_done(self, i: int) -> None:
         ctx = self.ctx[i]
         assert ctx is not None
         last = 4 * ctx.run.laps - 1
-        self._settle(i, "finish" if ctx.leg >= last else "leg", STEER_NONE)
+        if ctx.leg < last:
+            self._settle(i, "leg", STEER_NONE)
+        else:
+            target = ctx.run.procedure == sp.Procedure.UMBMARK_TARGET
+            self._settle(i, "search" if target else "finish", STEER_NONE)
 
     def _on_settled(self, i: int) -> None:
         ctx = self.ctx[i]
@@ -226,6 +266,56 @@ class Procedures:
             self._turn_to(i, sgn * (math.pi / 2) * (ctx.leg + 1))
         elif then == "leg":
             self._leg(i, ctx.leg + 1)
+        elif then == "search":
+            self._search(i)
+
+    # ------------------------------------------------------------- the pose target's fixes
+    def _record_fix(self, i: int, fix: int, slow_from: float = math.inf) -> None:
+        """Record pose fix ``fix`` (``-1``: stop recording) on the current leg from
+        ``slow_from`` of progress along it, at the target speed; the edge state starts fresh."""
+        ctx = self.ctx[i]
+        if ctx is not None:
+            ctx.fix = fix
+            ctx.lines = [0] * 5
+        self.xing_on[i] = fix >= 0
+        self.xfresh[i] = True
+        self.slow_from[i] = slow_from if fix >= 0 else math.inf
+        self._dirty = True
+
+    def _search(self, i: int) -> None:
+        """The end fix: forward along the start heading from where the odometry says the robot
+        is, at the target speed, for at most ``SEARCH_MAX_MM``."""
+        ctx = self.ctx[i]
+        assert ctx is not None
+        ctx.searching = True
+        self.leg_x0[i], self.leg_y0[i] = self.ox[i], self.oy[i]
+        self.leg_dx[i], self.leg_dy[i] = 1.0, 0.0  # the start heading: the odometry's +x
+        self.leg_len[i] = float(sp.SEARCH_MAX_MM)
+        self._set_phase(i, STEER_HEADING, V_LEG, CHECK_LEG)
+        self._record_fix(i, sp.Fix.END, 0.0)
+
+    def _on_crossings(self, i: int, mask: int) -> None:
+        """Rising edges of the sensors in ``mask`` (bit j = DN(j+1)) while a fix records."""
+        ctx = self.ctx[i]
+        if ctx is None or ctx.fix < 0:
+            return
+        cl, cr = self._counts(i)
+        for j in range(5):
+            if not mask >> j & 1:
+                continue
+            k = ctx.lines[j]
+            ctx.lines[j] = k + 1
+            if k <= MAX_LINE:
+                self.send(
+                    i,
+                    sp.Crossing(
+                        seq=self._next_seq(i), run_id=ctx.run.run_id, fix=ctx.fix, line=k,
+                        sensor=j, counts_left=cl, counts_right=cr,
+                    ),
+                )  # fmt: skip
+        if ctx.searching and min(ctx.lines) >= sp.TARGET_LINES:
+            self._record_fix(i, -1)
+            self._settle(i, "finish", STEER_HEADING)
 
     # -------------------------------------------------------------------------- tick logic
     def _on_tick(self, i: int, mask: int) -> None:

@@ -11,9 +11,9 @@ no :attr:`~TruthRecorder.on_batch` nothing is sampled.
 
 Event truth
 -----------
-With :attr:`~TruthRecorder.record_events`, every ``Event``, ``Segment`` and ``Result`` a
-robot sends is kept with the true wheel paths and pose at the instant the firmware sampled
-(:class:`EventTruth`, for tests and the demo).
+With :attr:`~TruthRecorder.record_events`, every ``Event``, ``Segment``, ``Result`` and
+``Crossing`` a robot sends is kept with the true wheel paths and pose at the instant the
+firmware sampled (:class:`EventTruth`, for tests and the demo).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from odocal.schemas import serial_protocol as sp
 from odocal.simswarm.physics import Physics
 
 #: ``track`` names of :class:`SerialRunTruth`, by the fleet's track index.
-TRACK_NAMES = ("circuit", "linear", "umbmark")
+TRACK_NAMES = ("circuit", "linear", "umbmark", "station")
 
 
 class SerialRunTruth(msgspec.Struct, frozen=True, kw_only=True):
@@ -125,7 +125,7 @@ class TruthRecorder:
         """Record the truth of the Event/Segment/Result messages in the robots' outboxes."""
         for i in robots:
             for msg in outboxes[i]:
-                if isinstance(msg, sp.Event | sp.Segment | sp.Result):
+                if isinstance(msg, sp.Event | sp.Segment | sp.Result | sp.Crossing):
                     self.events.append(
                         EventTruth(
                             i,

@@ -1,9 +1,11 @@
 """The simulated world: one print of each track, and where each robot stands on them.
 
 Each robot lives in its own copy of the world (robots never collide); one print of each track
-(circuit, linear strip, UMBmark square) is shared by all robots. A robot's pose is in the frame
-of the track it was put on; its **run frame** has its origin at the nominal start pose of the
-run's direction, x along the nominal start heading.
+(circuit, linear strip, UMBmark square, the hands-off station) is shared by all robots. A robot's
+pose is in the frame of the track it was put on; its **run frame** has its origin at the nominal
+start pose of the run's direction, x along the nominal start heading. On the station
+(``umbmark_target``) the start is S, heading towards the pose target, so the run frame is the
+target frame of :mod:`odocal.schemas.station`.
 """
 
 from __future__ import annotations
@@ -14,32 +16,57 @@ from numpy.typing import ArrayLike, NDArray
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
 from odocal.schemas import tracks as T
+from odocal.schemas.station import PoseTarget, Station
 from odocal.simswarm.sensors import Lighting
 
 FloatArray = NDArray[np.float64]
 
 #: Index into the fleet's tracks of each procedure's track.
-TRACK_OF_PROCEDURE = {sp.Procedure.CIRCUIT: 0, sp.Procedure.LINEAR: 1, sp.Procedure.UMBMARK: 2}
+TRACK_OF_PROCEDURE = {
+    sp.Procedure.CIRCUIT: 0,
+    sp.Procedure.LINEAR: 1,
+    sp.Procedure.UMBMARK: 2,
+    sp.Procedure.UMBMARK_TARGET: 3,
+}
+#: A track of the world: a printed track or the station.
+WorldTrack = T.Track | Station
 
 
-def tracks_from_scenario(scenario: S.Scenario, scales: tuple[float, float, float]) -> list[T.Track]:
-    """Circuit, linear strip and UMBmark square as a scenario's ``[tracks]`` describes them."""
+def tracks_from_scenario(
+    scenario: S.Scenario, scales: tuple[float, float, float]
+) -> list[WorldTrack]:
+    """Circuit, linear strip, UMBmark square and station as a scenario's ``[tracks]`` describes
+    them.
+
+    The station is the scenario's circuit with the default approach and pose target; the whole
+    station sheet set shares the circuit's print scale (``scales[0]``), the target too.
+    """
     t = scenario.tracks
     line = {
         "line_width_mm": t.line_width_mm,
         "tick_width_mm": t.tick_width_mm,
         "tick_length_mm": t.tick_length_mm,
     }
+    circuit = T.Circuit(
+        straight_mm=t.straight_mm,
+        arc_radius_mm=t.circuit_arc_radius_mm,
+        scale=scales[0],
+        **line,
+    )
     return [
-        T.Circuit(
-            straight_mm=t.straight_mm,
-            arc_radius_mm=t.circuit_arc_radius_mm,
-            scale=scales[0],
-            **line,
-        ),
+        circuit,
         T.LinearStrip(length_mm=t.strip_length_mm, scale=scales[1], **line),
         T.UMBmarkSquare(side_mm=t.square_side_mm, scale=scales[2]),
+        Station(circuit=circuit, target=PoseTarget(scale=scales[0])),
     ]
+
+
+def nominal_start(track: WorldTrack, direction: int) -> FloatArray:
+    """The nominal start pose (track frame) of a run in ``direction`` on ``track``: the
+    track's start for the direction, or S on the station (whichever the direction)."""
+    if isinstance(track, Station):
+        return track.umbmark_start()
+    return np.asarray(track.start_pose(T.direction_of(direction)), float)
 
 
 class Placements:

@@ -94,6 +94,46 @@ def test_robot_abort_and_agent_abort() -> None:
     assert res.frames_dropped == 3 and len(res.segments) == 3
 
 
+def _crossing(fix: int, line: int, sensor: int, cl: int, cr: int) -> sp.Crossing:
+    return sp.Crossing(seq=0, run_id=77, fix=fix, line=line, sensor=sensor, counts_left=cl,
+                       counts_right=cr)  # fmt: skip
+
+
+def test_umbmark_target_keeps_every_crossing_in_arrival_order() -> None:
+    run = _run("umbmark_target")
+    run.on_event(_ev(K.RUN_START, 1000, 0, 0), 101.0)
+    sent = [(0, k, j, 800 + 350 * k + j, 790 + 350 * k + j) for k in range(3) for j in range(5)]
+    sent += [(1, 0, 4, 14000, 14500), (1, 0, 2, 14003, 14501)]  # an incomplete end fix
+    for c in sent:
+        run.on_crossing(_crossing(*c), 102.0)
+    run.on_result(sp.Result(seq=0, run_id=77, procedure=3, status=0, n_segments=0, x_um=430000,
+                            y_um=100, theta_urad=6283185), 103.0)  # fmt: skip
+    run.on_event(_ev(K.RUN_END, 60000, 15000, 15600), 103.1)
+    res = run.finish(104.0)
+    assert B.decode(B.encode(res)) == res
+    assert (res.status, res.procedure, res.segments, res.ticks) == (
+        "completed", "umbmark_target", [], []
+    )  # fmt: skip
+    got = [(c.fix, c.line, c.sensor, c.counts_left, c.counts_right) for c in res.crossings]
+    assert got == sent  # the host decides what an incomplete fix is worth
+    assert res.x_mm == 430.0 and res.theta_rad == pytest.approx(6.283185)
+
+
+def test_umbmark_target_search_that_finds_nothing_is_aborted_target_not_found() -> None:
+    run = _run("umbmark_target")
+    run.on_event(_ev(K.RUN_START, 1000, 0, 0), 101.0)
+    run.on_crossing(_crossing(0, 0, 2, 830, 829), 102.0)
+    run.on_result(sp.Result(seq=0, run_id=77, procedure=3, status=1, n_segments=0, x_um=750100,
+                            y_um=0, theta_urad=6283185), 103.0)  # fmt: skip
+    run.on_event(_ev(K.RUN_ABORT, 90000, 17000, 17600, arg=sp.AbortReason.TARGET_NOT_FOUND),
+                 103.1)  # fmt: skip
+    res = run.finish(104.0)
+    assert (res.status, res.abort_reason) == ("aborted", "target_not_found")
+    assert len(res.crossings) == 1 and res.x_mm == 750.1
+    assert A.abort_reason_name(sp.AbortReason.TARGET_NOT_FOUND) == "target_not_found"
+    assert A.PROCEDURE_CODE["umbmark_target"] == sp.Procedure.UMBMARK_TARGET
+
+
 def test_event_to_bus_names_every_field() -> None:
     tick = A.event_to_bus(_ev(K.TICK, 5, 1, 2, arg=2), "A", "r1", 9, 1.0)
     assert (tick.kind, tick.tick_mask, tick.segment_index, tick.event_seq) == ("tick", 2, -1, 9)
