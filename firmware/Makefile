@@ -3,7 +3,7 @@
 #   make -C firmware             AVR build: build/odocal3pi.hex + size report (limits enforced)
 #   make -C firmware host-test   portable core + unit/conformance tests on the host (g++)
 #   make -C firmware EDITION=1   Turtle edition (0 Standard, 1 Turtle, 2 Hyper)
-#   make -C firmware DISPLAY=0   without the OLED status display (about 2 KB less flash)
+#   make -C firmware DISPLAY=1   with the OLED status display (1.8 KB more flash: over the limit)
 #   make -C firmware flash PORT=/dev/ttyACM0   1200-baud touch + avrdude (Debian's avrdude)
 #   make -C firmware clean
 #
@@ -78,7 +78,8 @@ AVR_SIZE    := avr-size
 # USB identity of the 3pi+ 32U4 (Pololu's A-Star 32U4 board definition: VID 0x1ffb, PID 0x2300).
 USB_FLAGS := -DUSB_VID=0x1ffb -DUSB_PID=0x2300 '-DUSB_PRODUCT="Pololu 3pi+ 32U4"' \
              '-DUSB_MANUFACTURER="Pololu Corporation"'
-DISPLAY   ?= 1
+# The OLED status display is off by default: with it the image no longer fits (docs/firmware.md).
+DISPLAY   ?= 0
 AVR_DEFS  := -mmcu=$(MCU) -DF_CPU=16000000L -DARDUINO=10807 -DARDUINO_AVR_A_STAR_32U4 \
              -DARDUINO_ARCH_AVR $(USB_FLAGS) -DODOCAL_EDITION=$(EDITION) \
              -DODOCAL_DISPLAY=$(DISPLAY) -DDECIMAL_DIG=__DECIMAL_DIG__

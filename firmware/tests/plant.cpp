@@ -43,6 +43,15 @@ double unite(double a, double b) { return a + b - a * b; }
 
 double Track::coverage(double x, double y, double r) const {
   if (kind == BLANK) return 0.0;
+  if (kind == TARGET) {
+    const double c[3] = {280.0, 380.0, 480.0}, beta[3] = {0.0, 8.5 * PI / 180.0, 0.0};
+    double ink = 0.0;
+    for (int k = 0; k < 3; ++k) {
+      const double t = (x - c[k] - y * std::tan(beta[k])) * std::cos(beta[k]);
+      ink = unite(ink, band(t, 0.5 * line_width, r));
+    }
+    return ink * band(y, 440.0, r);
+  }
   const double hw = tick_width, hl = tick_length;
   const double lead_end = edge(x + lead, r);  // the soft start of the lead-in
   double line, ticks;

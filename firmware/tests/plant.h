@@ -1,6 +1,6 @@
 // A simple kinematic plant for the host tests: a differential-drive robot with first-order
-// motors and integer encoders, on a printed track (circuit, linear strip or blank floor) seen by
-// five line sensors. Deterministic (no noise unless asked), so tests can check exact behaviour.
+// motors and integer encoders, on a printed track (circuit, linear strip, the station's pose
+// target or blank floor) seen by five line sensors. Deterministic (no noise unless asked), so tests can check exact behaviour.
 #ifndef ODOCAL_TEST_PLANT_H
 #define ODOCAL_TEST_PLANT_H
 
@@ -20,7 +20,9 @@ struct Body {
 };
 
 struct Track {
-  enum Kind { BLANK, CIRCUIT, LINEAR } kind = BLANK;
+  // TARGET: the pose target of schemas/station.py in its own frame (S at the origin, x towards
+  // the target): lines 19 mm wide across x = 280 and 480, a diagonal through 380 at 8.5 deg.
+  enum Kind { BLANK, CIRCUIT, LINEAR, TARGET } kind = BLANK;
   double straight = 500.0;    // circuit straights / strip length
   double arc_radius = 150.0;  // circuit arc (centreline)
   double lead = 200.0;

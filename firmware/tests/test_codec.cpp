@@ -82,6 +82,7 @@ const std::map<int, std::vector<std::string>>& names() {
         "distance_um"}},
       {T_ERROR, {"ref_seq", "code"}},
       {T_ACK, {"ref_seq"}},
+      {T_CROSSING, {"run_id", "fix", "line", "sensor", "counts_left", "counts_right"}},
   };
   return n;
 }
@@ -405,8 +406,10 @@ TEST(payload_rules_match_msgspec) {
   CHECK_EQ(decode_payload_bytes({0x94, 0x04, 0x01, 0x01, 0x00}, &m), FS_BAD_PAYLOAD);
   CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x00, 0x00, 0x00}, &m),
            FS_BAD_PAYLOAD);  // laps 0
-  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x03, 0x00, 0x01}, &m),
-           FS_BAD_PAYLOAD);  // procedure 3
+  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x04, 0x00, 0x01}, &m),
+           FS_BAD_PAYLOAD);  // procedure 4
+  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x03, 0x00, 0x01}, &m), FS_OK);
+  CHECK_EQ(m.v[RUN_PROCEDURE], PROC_UMBMARK_TARGET);
   // a robot message with a 4-element sensors array is rejected
   CHECK_EQ(decode_payload_bytes({0x98, 0x14, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x01, 0x94, 0x01,
                                  0x01, 0x01, 0x01},

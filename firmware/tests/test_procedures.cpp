@@ -63,6 +63,7 @@ std::string name(const Message& m) {
     case T_RESULT: return "Result(" + std::to_string(m.v[RES_STATUS]) + ")";
     case T_ERROR: return "Error(" + std::to_string(m.v[ERR_CODE]) + ")";
     case T_ACK: return "Ack";
+    case T_CROSSING: return "Crossing(" + std::to_string(m.v[CR_FIX]) + ")";
     default: return "?" + std::to_string(m.type);
   }
 }
@@ -398,6 +399,91 @@ TEST(umbmark_with_a_wide_robot_turns_short) {
   f.rig.run_until_idle(200000);
   // every odometric 90 degrees is 90 x 42.7 / 43.56 degrees: 4 turns fall short by ~7 degrees
   CHECK_NEAR(std::remainder(f.rig.bot.theta(), 2 * PI), 2 * PI * (42.7 / 43.56 - 1.0), 0.02);
+}
+
+plant::Track target() {
+  plant::Track t;
+  t.kind = plant::Track::TARGET;
+  return t;
+}
+
+TEST(umbmark_target_reports_both_fixes_at_the_target_speed) {
+  Fixture f(target());
+  f.rig.bot.place(0.0, 2.0, 0.01);  // at S, a little off
+  f.log.clear();
+  f.rig.send(run_msg(73, 14, PROC_UMBMARK_TARGET, DIR_CW, 1, 70, 500, 0));
+  f.rig.run_until_idle(300000);
+  CHECK_EQ(shape(f.msgs()),
+           "Accept Event(run_start) Crossing(0) Crossing(1) Result(0) Event(run_end)");
+  const std::vector<Message> xs = of_type(f.msgs(), T_CROSSING);
+  CHECK_EQ(xs.size(), 30u);
+  for (int fix = 0; fix < 2; ++fix) {
+    int seen[5][3] = {};
+    for (size_t i = 0; i < 15; ++i) {
+      const Message& m = xs[15 * fix + i];
+      CHECK_EQ(m.v[CR_RUN_ID], 14);
+      CHECK_EQ(m.v[CR_FIX], fix);
+      CHECK(m.v[CR_LINE] < 3 && m.v[CR_SENSOR] < 5);
+      if (m.v[CR_LINE] < 3 && m.v[CR_SENSOR] < 5) ++seen[m.v[CR_SENSOR]][m.v[CR_LINE]];
+    }
+    for (int j = 0; j < 5; ++j)
+      for (int k = 0; k < 3; ++k) CHECK_EQ(seen[j][k], 1);
+  }
+  // the centre sensor's L0 to L2 edges: 200 mm of wheel travel (true body = parameters)
+  const double k_mm = 2 * PI * 16.0 / 358.3;
+  for (int fix = 0; fix < 2; ++fix) {
+    std::vector<Message> dn3;
+    for (const Message& m : xs)
+      if (m.v[CR_FIX] == fix && m.v[CR_SENSOR] == 2) dn3.push_back(m);
+    CHECK_EQ(dn3.size(), 3u);
+    const double d = 0.5 * k_mm * ((dn3[2].v[CR_COUNTS_LEFT] - dn3[0].v[CR_COUNTS_LEFT]) +
+                                   (dn3[2].v[CR_COUNTS_RIGHT] - dn3[0].v[CR_COUNTS_RIGHT]));
+    CHECK_NEAR(d, 200.0, 2.0);
+  }
+  const Message res = of_type(f.msgs(), T_RESULT)[0];
+  CHECK_EQ(res.v[RES_PROCEDURE], PROC_UMBMARK_TARGET);
+  CHECK_NEAR(res.v[RES_THETA] / 1e6, -2 * PI, 0.03);
+  // stopped just past the last line's leading edge (470.5 mm), the sensors 38 mm ahead
+  CHECK_NEAR(f.rig.bot.x(), 470.5 - 38.0, 5.0);
+}
+
+TEST(umbmark_target_crosses_slowly) {
+  Fixture f(target());
+  f.log.clear();
+  f.rig.send(run_msg(74, 15, PROC_UMBMARK_TARGET, DIR_CCW, 1, 70, 500, 0));
+  double fastest_on_target = 0.0, fastest = 0.0;
+  for (int i = 0; i < 2500; ++i) {  // leg 1 and its corner stop
+    const double x0 = f.rig.bot.x();
+    f.rig.step();
+    const double v = (f.rig.bot.x() - x0) / 0.01;
+    if (x0 > 200.0 && x0 < 495.0 && v > fastest_on_target) fastest_on_target = v;
+    if (v > fastest) fastest = v;
+  }
+  CHECK(fastest > 65.0);  // the run's speed elsewhere on leg 1 (the wheel PID overshoots a little)
+  CHECK_NEAR(fastest_on_target, 30.0, 1.5);
+}
+
+TEST(umbmark_target_without_the_target_gives_up_the_search) {
+  Fixture f;  // blank floor
+  f.log.clear();
+  f.rig.send(run_msg(75, 16, PROC_UMBMARK_TARGET, DIR_CCW, 1, 70, 500, 0));
+  f.rig.run_until_idle(300000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(1) Event(run_abort)");
+  CHECK_EQ(f.msgs().back().v[EV_ARG], AB_TARGET_NOT_FOUND);
+  const Message res = of_type(f.msgs(), T_RESULT)[0];
+  CHECK_NEAR(res.v[RES_X] / 1000.0, SEARCH_MAX_MM, 5.0);
+  CHECK_NEAR(f.rig.bot.x(), SEARCH_MAX_MM, 10.0);
+}
+
+TEST(umbmark_target_needs_the_target_within_leg_1) {
+  Fixture f(target());
+  f.log.clear();
+  f.rig.send(run_msg(76, 17, PROC_UMBMARK_TARGET, DIR_CCW, 1, 70, TARGET_MIN_SIDE_MM - 1, 0));
+  f.rig.step();
+  CHECK_EQ(shape(f.msgs()), "Reject(2)");
+  CHECK_EQ(f.rig.fw.state(), ST_IDLE);
+  f.rig.send(run_msg(77, 18, PROC_UMBMARK_TARGET, DIR_CCW, 2, 70, TARGET_MIN_SIDE_MM, 0));
+  CHECK_EQ(f.rig.fw.state(), ST_RUNNING);  // laps are allowed, as for umbmark
 }
 
 TEST(stop_aborts_a_run) {

@@ -31,6 +31,7 @@ import pytest
 from odocal.schemas import params as P
 from odocal.schemas import serial_protocol as sp
 from odocal.schemas import tracks as T
+from odocal.schemas.station import Station
 from odocal.simswarm.ink import track_coverage
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -346,7 +347,7 @@ def shape(msgs) -> list[tuple]:
     no tick events: their number depends on whether both outer sensors rise in one period)."""
     out = []
     for m in msgs:
-        if isinstance(m, sp.Telemetry):
+        if isinstance(m, sp.Telemetry | sp.Crossing):  # crossings: see assert_crossings_agree
             continue
         if isinstance(m, sp.Event):
             if m.kind == sp.EventKind.TICK:
@@ -387,6 +388,7 @@ def assert_run_conforms(cs: CoSim, counts_tol: int = 4, time_tol_ms: int = 60) -
             # (the simulator checks the line-lost timer only every 5 periods; phase changes
             # may each come a period apart, so long runs get 0.2 % more)
             assert abs(a.t_ms - b.t_ms) <= max(time_tol_ms, 40) + 0.002 * b.t_ms, (a, b)
+    assert_crossings_agree(cs, counts_tol)
     ticks_cc, ticks_py = of(cs.cc, sp.Event, 1), of(cs.py, sp.Event, 1)
     assert abs(len(ticks_cc) - len(ticks_py)) <= 2
     tm_cc, tm_py = of(cs.cc, sp.Telemetry), of(cs.py, sp.Telemetry)
@@ -403,6 +405,27 @@ def assert_run_conforms(cs: CoSim, counts_tol: int = 4, time_tol_ms: int = 60) -
         f"{100 * close:.1f} % within 2"
     )
     assert close > 0.9
+
+
+def assert_crossings_agree(cs: CoSim, counts_tol: int) -> None:
+    """The same crossings (fix, line, sensor) with counts within ``counts_tol``, all between
+    the run's start and its Result. Their order may differ where two sensors rise a period apart
+    in one loop and in the same period in the other."""
+    got = []
+    for msgs in (cs.cc, cs.py):
+        kinds = [type(m) for m in msgs]
+        xs = [k for k, m in enumerate(msgs) if isinstance(m, sp.Crossing)]
+        if xs:
+            start = next(k for k, m in enumerate(msgs) if isinstance(m, sp.Event) and m.kind == 0)
+            assert start < xs[0] and xs[-1] < kinds.index(sp.Result)
+        got.append({(m.fix, m.line, m.sensor): m for m in msgs if isinstance(m, sp.Crossing)})
+    cc, py = got
+    assert sorted(cc) == sorted(py)
+    for key, a in cc.items():
+        b = py[key]
+        assert a.run_id == b.run_id
+        assert abs(a.counts_left - b.counts_left) <= counts_tol, (a, b)
+        assert abs(a.counts_right - b.counts_right) <= counts_tol, (a, b)
 
 
 @pytest.fixture
@@ -594,3 +617,52 @@ def test_conformance_run_retransmission(cosim):
     assert replies == [("Accept", 1), ("Accept", 2), ("Reject", 3)]
     assert len(of(cs.cc, sp.Event, sp.EventKind.RUN_START)) == 1
     assert shape(cs.cc) == shape(cs.py)
+
+
+@needs_host
+def test_conformance_umbmark_target(cosim):
+    """UMBmark from the pose target on the station: leg 1's start fix, the square, the search's
+    end fix; the same 30 crossings from the C++ core and the model."""
+    station = Station()
+    x, y, th = station.umbmark_start()
+    cs = cosim(track=station, pose=(x + 3.0, y - 4.0, th + 0.02), radii=(16.2, 16.3))
+    cs.send(sp.Run(seq=1, run_id=11, procedure=3, direction=0, laps=1, telemetry_period_ms=0))
+    cs.run_until_idle(150)
+    assert [k[0] for k in shape(cs.cc)] == ["Hello", "Accept", "Event", "Result", "Event"]
+    assert of(cs.cc, sp.Result)[0].status == sp.RunStatus.OK
+    xs = of(cs.cc, sp.Crossing)
+    assert [m.fix for m in xs] == [0] * 15 + [1] * 15
+    assert_run_conforms(cs)
+
+
+@needs_host
+@pytest.mark.slow
+def test_conformance_umbmark_target_without_the_target(cosim):
+    """The station's circuit without its approach line and target: no crossings, and after the
+    square the search gives up with target_not_found, in both."""
+    x, y, th = Station().umbmark_start()
+    cs = cosim(track=T.Circuit(), pose=(x, y, th))
+    cs.send(sp.Run(seq=1, run_id=12, procedure=3, direction=1, laps=1, telemetry_period_ms=0))
+    cs.run_until_idle(150)
+    abort = of(cs.cc, sp.Event, sp.EventKind.RUN_ABORT)
+    assert abort and abort[0].arg == sp.AbortReason.TARGET_NOT_FOUND
+    assert not of(cs.cc, sp.Crossing) and not of(cs.py, sp.Crossing)
+    # the search ends as a leg does, creeping the last 0.3 mm below a count: float32 and float64
+    # call it done some periods apart at the same counts (every other leg's end is hidden in
+    # the settling that follows it; this one ends the run)
+    assert_run_conforms(cs, time_tol_ms=300)
+    ends = [of(m, sp.Event, sp.EventKind.RUN_ABORT)[0] for m in (cs.cc, cs.py)]
+    assert abs(ends[0].counts_left - ends[1].counts_left) <= 2
+    assert abs(ends[0].counts_right - ends[1].counts_right) <= 2
+
+
+@needs_host
+def test_conformance_umbmark_target_bad_side(cosim):
+    cs = cosim()
+    cs.send(sp.Run(seq=1, run_id=13, procedure=3, direction=0, size_mm=sp.TARGET_MIN_SIDE_MM - 1))
+    cs.send(sp.Run(seq=2, run_id=14, procedure=3, direction=0, laps=2, telemetry_period_ms=0))
+    cs.step(3)
+    assert shape(cs.cc) == shape(cs.py)
+    names = [type(m).__name__ for m in cs.cc]
+    assert names == ["Hello", "Reject", "Accept", "Event"]
+    assert cs.cc[1].reason == sp.RejectReason.BAD_ARGUMENT

@@ -14,9 +14,11 @@
 
 #define ODOCAL_FIRMWARE_VERSION "0.1.0"
 
-// The OLED status display (about 2 KB of flash): 1 on, 0 off (`make -C firmware DISPLAY=0`).
+// The OLED status display (about 1.8 KB of flash): 0 off (default), 1 on (`make -C firmware
+// DISPLAY=1`). With the pose-target procedure the image with the display exceeds the 26 KB
+// flash budget, so it is off unless asked for (docs/firmware.md).
 #ifndef ODOCAL_DISPLAY
-#define ODOCAL_DISPLAY 1
+#define ODOCAL_DISPLAY 0
 #endif
 
 #if ODOCAL_EDITION == 0
@@ -68,6 +70,17 @@ const float LEG_TOLERANCE_MM = 0.3f;
 const float SETTLE_SPEED_MM_S = 2.0f;
 const uint8_t SETTLE_STEPS = 3;
 const float CROSSING_WINDOW_MM = 40.0f;
+// UMBmark from the pose target (procedure 3; schemas/serial_messages.py says why these numbers,
+// from the station's default geometry): leg 1 is driven at TARGET_SPEED_MM_S from
+// TARGET_SLOW_FROM_MM of progress to its end while the start fix is recorded; the search after
+// the square stops when every sensor has seen TARGET_LINES lines, or gives up (target_not_found)
+// after SEARCH_MAX_MM. Squares shorter than TARGET_MIN_SIDE_MM are refused (bad argument).
+const float TARGET_SPEED_MM_S = 30.0f;
+const float TARGET_SLOW_FROM_MM = 180.0f;
+const uint16_t TARGET_MIN_SIDE_MM = 490;
+const uint8_t TARGET_LINES = 3;
+const float SEARCH_MAX_MM = 750.0f;
+const uint8_t TARGET_MAX_LINE = 15;  // the highest line index a Crossing carries
 const uint16_t LINE_LOST_MS = 500;
 const int16_t MOTOR_MAX = 400;
 // Abort a run (reason power) when the battery stays below this for BATTERY_LOW_MS.

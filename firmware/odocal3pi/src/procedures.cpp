@@ -9,6 +9,7 @@ namespace {
 
 const float HALF_PI_F = 1.57079632679490f;
 const float DT = CONTROL_PERIOD_MS / 1000.0f;
+const float NO_SLOW = 1e9f;  // slow_from of a leg without a slow stretch
 
 float clampf(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
 // The pointer's value hidden from the optimiser: members are then reached by short
@@ -255,7 +256,10 @@ void Robot::run_request(const Message& m) {
     }
     return;
   }
-  if (m.v[RUN_PROCEDURE] != PROC_UMBMARK && m.v[RUN_LAPS] != 1) {
+  // laps only for the squares; the pose target must lie within the first leg
+  const int32_t proc = m.v[RUN_PROCEDURE];
+  if ((proc < PROC_UMBMARK && m.v[RUN_LAPS] != 1) ||
+      (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM)) {
     send_reply(T_REJECT, m.seq, RJ_BAD_ARGUMENT);
     return;
   }
@@ -296,8 +300,11 @@ void Robot::start() {
   const uint32_t v = r.speed_mm_s > 1 ? r.speed_mm_s : 1;
   const uint32_t size = r.size_mm;
   uint32_t expect_ms;
-  if (r.procedure == PROC_UMBMARK) {
+  if (r.procedure >= PROC_UMBMARK) {
     expect_ms = r.laps * (4000u * size / v + 6707u + 8000u);
+    if (r.procedure == PROC_UMBMARK_TARGET) {  // the slow stretch of leg 1 and the search
+      expect_ms += (size - 180u + 750u) * 1000u / 30u + 2000u;
+    }
     s_.uses_ticks = false;
     leg(0);
   } else {
@@ -317,6 +324,7 @@ void Robot::start() {
 }
 
 void Robot::idle() {
+  record_fix(-1, NO_SLOW);
   s_.mode = ST_IDLE;
   s_.steer = STEER_NONE;
   s_.vmode = V_STOP;
@@ -360,6 +368,7 @@ void Robot::leg(uint8_t k) {
   s_.steer = STEER_HEADING;
   s_.vmode = V_LEG;
   s_.check = CHECK_LEG;
+  if (r.procedure == PROC_UMBMARK_TARGET && k == 0) record_fix(FIX_START, TARGET_SLOW_FROM_MM);
 }
 
 void Robot::settle(uint8_t then, uint8_t steer) {
@@ -389,8 +398,66 @@ void Robot::on_settled() {
     case THEN_LEG:
       leg(static_cast<uint8_t>(s_.run.leg + 1));
       break;
+    case THEN_SEARCH:
+      search();
+      break;
     default:
       break;
+  }
+}
+
+// ------------------------------------------------------------------ the pose target's fixes
+// Record pose fix `fix` (-1: stop) on the current leg from `slow_from` of progress along it, at
+// the target speed; the edge detectors start fresh (the first sample sets them, no edge).
+void Robot::record_fix(int8_t fix, float slow_from) {
+  RunCtx& r = *opaque(&s_.run);
+  r.fix = static_cast<uint8_t>(fix);
+  memset(r.lines, 0, sizeof(r.lines));
+  s_.xing_on = fix >= 0;
+  s_.xing_fresh = true;
+  s_.slow_from = fix >= 0 ? slow_from : NO_SLOW;
+}
+
+// The end fix: forward along the start heading (the odometry's +x) from where the odometry
+// says the robot is, at the target speed, for at most SEARCH_MAX_MM.
+void Robot::search() {
+  s_.run.searching = true;
+  s_.leg_x0 = odo_.x();
+  s_.leg_y0 = odo_.y();
+  s_.leg_dx = 1.0f;
+  s_.leg_dy = 0.0f;
+  s_.leg_len = SEARCH_MAX_MM;
+  s_.steer = STEER_HEADING;
+  s_.vmode = V_LEG;
+  s_.check = CHECK_LEG;
+  record_fix(FIX_END, 0.0f);
+}
+
+// Rising edges of the sensors in `mask` (bit j = DN(j+1)): one Crossing each, sent at once.
+void Robot::on_crossings(uint8_t mask) {
+  RunCtx& r = *opaque(&s_.run);
+  uint8_t fewest = 255;
+  for (uint8_t j = 0; j < N_SENSORS; ++j) {
+    const uint8_t k = r.lines[j];
+    if (mask & (1u << j)) {
+      if (k < 255) r.lines[j] = static_cast<uint8_t>(k + 1);
+      if (k <= TARGET_MAX_LINE) {
+        Message m;
+        m.clear(T_CROSSING, 0);
+        m.v[CR_RUN_ID] = static_cast<int32_t>(r.run_id);
+        m.v[CR_FIX] = r.fix;
+        m.v[CR_LINE] = k;
+        m.v[CR_SENSOR] = j;
+        m.v[CR_COUNTS_LEFT] = s_.counts_l;
+        m.v[CR_COUNTS_RIGHT] = s_.counts_r;
+        send(m);
+      }
+    }
+    if (r.lines[j] < fewest) fewest = r.lines[j];
+  }
+  if (r.searching && fewest >= TARGET_LINES) {
+    record_fix(-1, NO_SLOW);
+    settle(THEN_FINISH, STEER_HEADING);
   }
 }
 
@@ -552,6 +619,7 @@ void Robot::control(const Inputs& in, Outputs* out) {
   if (s.vmode == V_LEG) {
     const float v_leg = sqrtf(2.0f * ACCEL_LIMIT_MM_S2 * (rem_leg > 0.0f ? rem_leg : 0.0f));
     v_t = s.speed < v_leg ? s.speed : v_leg;
+    if (s.leg_len - rem_leg >= s.slow_from && v_t > TARGET_SPEED_MM_S) v_t = TARGET_SPEED_MM_S;
   }
   s.lp.v_sp += clampf(v_t - s.lp.v_sp, -a_dt, a_dt);
   // 5. wheel-speed PID with feed-forward; a zero set-point brakes (command 0), and a command
@@ -588,6 +656,19 @@ void Robot::control(const Inputs& in, Outputs* out) {
     }
     s.tick_fresh = false;
   }
+  uint8_t xmask = 0;  // the pose fix: rising edges of all five sensors, the tick rule
+  if (s.xing_on && s.leg_len - rem_leg >= s.slow_from) {
+    for (uint8_t j = 0; j < N_SENSORS; ++j) {
+      const int16_t r = static_cast<int16_t>(s.readings[j]);
+      if (s.xing_fresh) s.xing_low[j] = r < TICK_RISE;
+      if (s.xing_low[j] && r >= TICK_RISE) {
+        s.xing_low[j] = false;
+        xmask = static_cast<uint8_t>(xmask | (1u << j));
+      }
+      if (r <= TICK_FALL) s.xing_low[j] = true;
+    }
+    s.xing_fresh = false;
+  }
   const bool leg_done = s.check == CHECK_LEG && rem_leg <= LEG_TOLERANCE_MM;
   bool turn_done = false;
   if (s.check == CHECK_TURN) {
@@ -617,6 +698,7 @@ void Robot::control(const Inputs& in, Outputs* out) {
     send_telemetry();
   }
   if (tick[0] || tick[1]) on_tick(static_cast<uint8_t>((tick[0] ? 1 : 0) | (tick[1] ? 2 : 0)));
+  if (xmask) on_crossings(xmask);
   if (s.mode != ST_RUNNING) return;
   if (s.has_deadline && s.t_ms >= s.deadline_ms) {
     abort_run(AB_TIMEOUT);
@@ -624,10 +706,17 @@ void Robot::control(const Inputs& in, Outputs* out) {
     abort_run(AB_LINE_LOST);
   } else if (s.lp.battery_low_ms >= BATTERY_LOW_MS) {
     abort_run(AB_POWER);
-  } else if (leg_done) {
-    settle(THEN_TURN, STEER_HEADING);
+  } else if (leg_done && s.check == CHECK_LEG) {  // (a complete end fix has stopped it)
+    if (s.run.searching) {
+      abort_run(AB_TARGET_NOT_FOUND);
+    } else {
+      record_fix(-1, NO_SLOW);
+      settle(THEN_TURN, STEER_HEADING);
+    }
   } else if (turn_done) {
-    settle(s.run.leg >= 4 * s.run.laps - 1 ? THEN_FINISH : THEN_LEG, STEER_NONE);
+    const bool last = s.run.leg >= 4 * s.run.laps - 1;
+    const uint8_t at_end = s.run.procedure == PROC_UMBMARK_TARGET ? THEN_SEARCH : THEN_FINISH;
+    settle(last ? at_end : static_cast<uint8_t>(THEN_LEG), STEER_NONE);
   } else if (settled) {
     on_settled();
   }

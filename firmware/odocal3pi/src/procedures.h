@@ -1,11 +1,13 @@
-// The firmware core: protocol handling, parameter storage and the three procedures as state
+// The firmware core: protocol handling, parameter storage and the four procedures as state
 // machines, with no hardware dependency (the sketch's glue feeds it; host tests drive it).
 //
 // Behaviour mirrors simswarm/firmware.py (the simulator's model of this firmware) step for step:
 // the same control law (odometry, wheel-speed filter, line centroid, tick rising edges with
 // hysteresis, line PID / heading hold / on-the-spot turn profile, acceleration-limited
 // set-points, wheel PID with feed-forward), the same procedures and the same messages in the
-// same order. The glue calls control() every CONTROL_PERIOD_MS with the encoder counts and the
+// same order. UMBmark from the pose target (procedure 3) sends each sensor's rising edge over the
+// target as a Crossing frame at once (28 bytes at most, at 30 mm/s a few per second: the CDC
+// link takes them as they come, so nothing is buffered in RAM). The glue calls control() every CONTROL_PERIOD_MS with the encoder counts and the
 // calibrated line-sensor readings, and applies the returned motor commands.
 #ifndef ODOCAL_PROCEDURES_H
 #define ODOCAL_PROCEDURES_H
@@ -75,7 +77,7 @@ class Robot {
   enum Steer { STEER_NONE, STEER_LINE, STEER_HEADING, STEER_TURN };
   enum VMode { V_STOP, V_CRUISE, V_LEG };
   enum Check { CHECK_NONE, CHECK_LEG, CHECK_TURN, CHECK_SETTLE };
-  enum Then { THEN_NONE, THEN_TURN, THEN_LEG, THEN_FINISH };
+  enum Then { THEN_NONE, THEN_TURN, THEN_LEG, THEN_FINISH, THEN_SEARCH };
 
   struct RunCtx {
     uint32_t run_id;
@@ -87,6 +89,9 @@ class Robot {
     int32_t prev_l, prev_r;    // counts at the latest crossing
     uint32_t prev_t;
     int32_t distance_um;
+    uint8_t fix;                   // the pose fix being recorded (umbmark_target)
+    bool searching;                // the search after the square
+    uint8_t lines[N_SENSORS];      // rising edges per sensor in the fix
   };
 
   // Everything below is plain data, zeroed at construction (then a few defaults set).
@@ -105,8 +110,10 @@ class Robot {
     float v_meas[2], speed;
     float leg_x0, leg_y0, leg_dx, leg_dy;
     float leg_len, h_target, turn_sign, crossing_end;
+    float slow_from;  // leg progress from which the speed is capped at TARGET_SPEED_MM_S
     uint8_t mode, steer, vmode, check;
     bool tick_low[2], tick_fresh, uses_ticks, has_deadline;
+    bool xing_on, xing_fresh, xing_low[N_SENSORS];  // the pose fix's edge detectors
     uint16_t telem_period;
     uint32_t boot_ms, t_ms;
     int32_t c_off_l, c_off_r, c_prev_l, c_prev_r, counts_l, counts_r;
@@ -141,6 +148,9 @@ class Robot {
   void turn_to(float heading);
   void on_tick(uint8_t mask);
   void on_settled();
+  void record_fix(int8_t fix, float slow_from);
+  void search();
+  void on_crossings(uint8_t mask);
   void button(bool pressed, uint32_t t);
   float sign_dir() const { return s_.run.direction == DIR_CCW ? 1.0f : -1.0f; }
 

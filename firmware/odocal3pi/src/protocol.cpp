@@ -42,6 +42,9 @@ enum Kind {
   K_0_1,
   K_0_2,
   K_0_5,
+  K_0_3,
+  K_0_4,
+  K_0_15,
   K_LAPS,
   K_SPEED,
   K_SIZE,
@@ -54,9 +57,10 @@ enum Kind {
 };
 
 const int32_t kLo[K_N_INT_KINDS] OC_PROGMEM = {
-    0, 0, 0, -2147483647L - 1, 0, 0, 0, 1, 10, 100, 0, 0};
+    0, 0, 0, -2147483647L - 1, 0, 0, 0, 0, 0, 0, 1, 10, 100, 0, 0};
 const uint32_t kHi[K_N_INT_KINDS] OC_PROGMEM = {
-    255, 65535, 4294967295UL, 2147483647UL, 1, 2, 5, 10, 1000, 5000, 60000, 2147483647UL};
+    255, 65535, 4294967295UL, 2147483647UL, 1, 2, 5, 3, 4, 15, 10, 1000, 5000, 60000,
+    2147483647UL};
 
 const uint8_t MAX_FIELDS = 10;
 
@@ -71,7 +75,7 @@ const Schema kSchemas[] OC_PROGMEM = {
     {T_HELLO_REQ, 1, 0, {K_U8}},
     {T_PARAMS_GET, 0, 0, {0}},
     {T_PARAMS_SET, 5, 5, {K_VERSION, K_I32, K_I32, K_I32, K_I32}},
-    {T_RUN, 8, 3, {K_U32, K_0_2, K_0_1, K_LAPS, K_SPEED, K_SIZE, K_TPERIOD, K_0_1}},
+    {T_RUN, 8, 3, {K_U32, K_0_3, K_0_1, K_LAPS, K_SPEED, K_SIZE, K_TPERIOD, K_0_1}},
     {T_STOP, 0, 0, {0}},
     {T_SET_ID, 1, 1, {K_ID}},
     {T_HELLO,
@@ -84,9 +88,10 @@ const Schema kSchemas[] OC_PROGMEM = {
     {T_TELEMETRY, 7, 7, {K_U32, K_I32, K_I32, K_I32, K_I32, K_I32, K_SENSORS}},
     {T_EVENT, 6, 5, {K_U32, K_0_5, K_U32, K_I32, K_I32, K_I32}},
     {T_SEGMENT, 6, 6, {K_U32, K_U8, K_0_1, K_I32, K_I32, K_U32}},
-    {T_RESULT, 8, 7, {K_U32, K_0_2, K_0_1, K_U8, K_I32, K_I32, K_I32, K_I32}},
+    {T_RESULT, 8, 7, {K_U32, K_0_3, K_0_1, K_U8, K_I32, K_I32, K_I32, K_I32}},
     {T_ERROR, 2, 2, {K_U16, K_U8}},
     {T_ACK, 1, 1, {K_U16}},
+    {T_CROSSING, 6, 6, {K_U32, K_0_1, K_0_15, K_0_4, K_I32, K_I32}},
 };
 const uint8_t N_SCHEMAS = sizeof(kSchemas) / sizeof(kSchemas[0]);
 

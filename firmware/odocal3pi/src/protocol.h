@@ -38,7 +38,8 @@ enum MsgType {
   T_SEGMENT = 22,
   T_RESULT = 23,
   T_ERROR = 24,
-  T_ACK = 25
+  T_ACK = 25,
+  T_CROSSING = 26
 };
 
 // Indices into Message::v (integer fields in wire order, strings and sensors skipped).
@@ -82,8 +83,9 @@ enum {
 };
 enum { ERR_REF_SEQ = 0, ERR_CODE };
 enum { ACK_REF_SEQ = 0 };
+enum { CR_RUN_ID = 0, CR_FIX, CR_LINE, CR_SENSOR, CR_COUNTS_LEFT, CR_COUNTS_RIGHT };
 
-enum Procedure { PROC_CIRCUIT = 0, PROC_LINEAR = 1, PROC_UMBMARK = 2 };
+enum Procedure { PROC_CIRCUIT = 0, PROC_LINEAR = 1, PROC_UMBMARK = 2, PROC_UMBMARK_TARGET = 3 };
 enum Direction { DIR_CCW = 0, DIR_CW = 1 };
 enum Edition { ED_STANDARD = 0, ED_TURTLE = 1, ED_HYPER = 2 };
 enum RobotState { ST_IDLE = 0, ST_RUNNING = 1, ST_WAITING_BUTTON = 2 };
@@ -96,7 +98,14 @@ enum EventKind {
   EV_RUN_ABORT = 4,
   EV_WAITING_BUTTON = 5
 };
-enum AbortReason { AB_STOP = 1, AB_LINE_LOST = 2, AB_TIMEOUT = 3, AB_POWER = 4 };
+enum AbortReason {
+  AB_STOP = 1,
+  AB_LINE_LOST = 2,
+  AB_TIMEOUT = 3,
+  AB_POWER = 4,
+  AB_TARGET_NOT_FOUND = 5
+};
+enum Fix { FIX_START = 0, FIX_END = 1 };  // which pose fix a Crossing belongs to
 enum SegmentKind { SEG_STRAIGHT = 0, SEG_TURN = 1 };
 enum RunStatus { RS_OK = 0, RS_ABORTED = 1 };
 enum ErrorCode {
