@@ -45,6 +45,7 @@ PROVENANCE = {"source", "estimator", "campaign", "run_ids"}
 LINK = {"port", "state", "frames_rx", "frames_tx", "dropped", "reconnects", "last_error"}
 SEGMENT = {"index", "kind", "delta_left", "delta_right", "duration_ms"}
 TICK = {"t_ms", "counts_left", "counts_right", "mask"}
+CROSSING = {"fix", "line", "sensor", "counts_left", "counts_right"}
 FIELDS = {
     "RobotInfo/1": {"robot_id", "fleet", "agent_version", "firmware_version",
                     "protocol_version", "edition", "state", "params", "link", "current_run_id",
@@ -58,8 +59,8 @@ FIELDS = {
                    "detail", "t_unix_s"},
     "RunResult/1": {"robot_id", "fleet", "run_id", "serial_run_id", "procedure", "direction",
                     "laps", "speed_mm_s", "size_mm", "status", "abort_reason", "detail",
-                    "segments", "ticks", "n_segments_reported", "x_mm", "y_mm", "theta_rad",
-                    "distance_mm", "counts_start_left", "counts_start_right", "counts_end_left",
+                    "segments", "ticks", "crossings", "n_segments_reported", "x_mm", "y_mm",
+                    "theta_rad", "distance_mm", "counts_start_left", "counts_start_right", "counts_end_left",
                     "counts_end_right", "params", "params_version", "t_start_ms", "t_end_ms",
                     "frames_dropped", "requested_unix_s", "started_unix_s", "ended_unix_s"},
     "Measurement/1": {"robot_id", "run_id", "x_mm", "y_mm", "theta_deg", "source", "sd_xy_mm",
@@ -117,6 +118,7 @@ def check(payload: bytes, encoding: str) -> dict:
     if schema == "RunResult/1":
         assert all(set(s) == SEGMENT for s in msg["segments"])
         assert all(set(t) == TICK for t in msg["ticks"])
+        assert all(set(c) == CROSSING for c in msg["crossings"])
     msg["schema"] = schema
     return msg
 
