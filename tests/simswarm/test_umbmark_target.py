@@ -178,8 +178,9 @@ def test_through_the_agent_the_run_result_carries_both_fixes() -> None:
     alive: queue.Queue = queue.Queue()
     bus.watch_robots(lambda rid, up: alive.put(rid) if up else None)
     session = Z.open_session(Z.loopback_config(listen=[], connect=Z.listen_locators(hub)))
-    bf = BusFleet(session, "default", fleet="ut", robots=["r00"], clock="virtual",
-                  publish_truth=False).start()
+    bf = BusFleet(
+        session, "default", fleet="ut", robots=["r00"], clock="virtual", publish_truth=False
+    ).start()
     try:
         assert bf.wait_ready(30) == ["r00"]
         wait_for(alive, lambda rid: rid == "r00")
