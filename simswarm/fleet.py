@@ -47,7 +47,6 @@ import numpy as np
 
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
-from odocal.schemas import tracks as T
 from odocal.simswarm import sensors as SN
 from odocal.simswarm.firmware import Firmware, FirmwareConfig, FirmwareHooks, geometry_from_scenario
 from odocal.simswarm.operator import SerialRunMeasurement, SimOperator
@@ -64,7 +63,12 @@ from odocal.simswarm.streams import (
     run_stream,
 )
 from odocal.simswarm.truth import TruthRecorder
-from odocal.simswarm.world import TRACK_OF_PROCEDURE, Placements, tracks_from_scenario
+from odocal.simswarm.world import (
+    TRACK_OF_PROCEDURE,
+    Placements,
+    nominal_start,
+    tracks_from_scenario,
+)
 
 #: Control periods of sensor noise per robot and block.
 SENSOR_BLOCK = 128
@@ -220,7 +224,7 @@ class Fleet(FirmwareHooks):
         ph.spin_down(i, motion.physics_dt_ms / 1000.0, motion.substeps)
         self.firmware.read_encoders(i, ph.counts()[:, i])
         k = TRACK_OF_PROCEDURE[sp.Procedure(run.procedure)]
-        nominal = np.asarray(self.tracks[k].start_pose(T.direction_of(run.direction)), float)
+        nominal = nominal_start(self.tracks[k], run.direction)
         pose, lighting = self.operator.prepare_run(
             i, nominal, self.sensors, run_stream(seed, OPERATOR, i, r)
         )
