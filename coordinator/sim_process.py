@@ -4,11 +4,13 @@ With ``--sim SCENARIO.toml`` (or ``--sim N``) the coordinator listens on a free 
 starts ``odocal-sim run`` connected to it (one real agent per simulated robot, behind the
 simulator's serial URL), and stops it at the end: one command on a fresh machine runs a whole
 campaign with no robot and no server to set up. The child is tied to the coordinator's life
-(``PR_SET_PDEATHSIG``), so a killed coordinator leaves no simulator running.
+(``PR_SET_PDEATHSIG``, and a pipe whose end-of-file the child watches), so a killed
+coordinator leaves no simulator running.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -63,6 +65,9 @@ class SimFleetProcess:
         self, scenario: Path, fleet: str, endpoint: str, log_path: Path, log_level: str = "warning"
     ) -> None:
         self.log_file = open(log_path, "w")  # noqa: SIM115 - closed in stop()
+        # a pipe the child watches: the coordinator never writes to it, so the child reads EOF
+        # exactly when the coordinator is gone, however it died
+        child_end, self.lifeline = os.pipe()
         cmd = [
             sys.executable,
             "-m",
@@ -75,6 +80,8 @@ class SimFleetProcess:
             endpoint,
             "--log-level",
             log_level,
+            "--parent-fd",
+            str(child_end),
         ]
         # its own session: a Ctrl-C in the terminal reaches the coordinator only, which stops
         # the campaign in order and then the simulator
@@ -84,7 +91,9 @@ class SimFleetProcess:
             stderr=subprocess.STDOUT,
             preexec_fn=_die_with_parent,
             start_new_session=True,
+            pass_fds=(child_end,),
         )
+        os.close(child_end)
 
     def terminate(self) -> None:
         """Ask the simulator to exit (SIGTERM) without waiting; :meth:`stop` waits."""
@@ -100,3 +109,4 @@ class SimFleetProcess:
                 self.proc.kill()
                 self.proc.wait()
         self.log_file.close()
+        os.close(self.lifeline)

@@ -348,8 +348,8 @@ class Measurement(BusMessage, **_tag("Measurement", 1)):
 class TruthBatch(BusMessage, **_tag("TruthBatch", 1)):
     """Simulator ground truth, columnar: ``t_ms`` simulated time (ms since the fleet started);
     ``x_mm``, ``y_mm``, ``theta_rad`` the true pose of the axle centre in the frame of
-    ``track`` (``circuit``, ``linear``, ``umbmark``; ``""``: not on a track), x right, y up,
-    θ CCW. ``run_id``: bus run id of the run in progress, ``""`` between runs."""
+    ``track`` (``circuit``, ``linear``, ``umbmark``, ``station``; ``""``: not on a track), x right,
+    y up, θ CCW. ``run_id``: bus run id of the run in progress, ``""`` between runs."""
 
     robot_id: str
     run_id: str = ""

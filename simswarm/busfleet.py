@@ -307,6 +307,12 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--no-truth", action="store_true", help="do not publish ground truth")
     parser.add_argument(
+        "--parent-fd",
+        type=int,
+        help="a pipe's read end held by the parent: its end-of-file (the parent gone) stops "
+        f"the simulator (exiting at most {SHUTDOWN_GRACE_S:.0f} s later)",
+    )
+    parser.add_argument(
         "--log-level", default="info", choices=["debug", "info", "warning", "error"]
     )
     Z.add_zenoh_arguments(parser, default_connect=[Z.DEFAULT_ENDPOINT])
@@ -321,6 +327,25 @@ def _exit_now(signum: int) -> None:
     print(f"odocal-sim: shutdown took over {SHUTDOWN_GRACE_S:.0f} s; exiting", file=sys.stderr)
     sys.stderr.flush()
     os._exit(128 + signum)
+
+
+def _watch_parent(fd: int, stop: threading.Event) -> None:
+    """Stop (and exit at most :data:`SHUTDOWN_GRACE_S` later) once ``fd`` reads end-of-file."""
+
+    def watch() -> None:
+        while os.read(fd, 64):
+            pass
+        log.warning("the parent is gone: stopping")
+        stop.set()
+        _exit_now_later(signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _exit_now_later(signum: int) -> None:
+    watchdog = threading.Timer(SHUTDOWN_GRACE_S, _exit_now, (signum,))
+    watchdog.daemon = True
+    watchdog.start()
 
 
 def main_run(args: argparse.Namespace) -> int:
@@ -340,12 +365,12 @@ def main_run(args: argparse.Namespace) -> int:
         stop.set()
         # the orderly shutdown closes every agent's Zenoh entities; with the coordinator gone
         # that can stall, and a simulator must never outlive it: exit regardless after a grace
-        watchdog = threading.Timer(SHUTDOWN_GRACE_S, _exit_now, (signum,))
-        watchdog.daemon = True
-        watchdog.start()
+        _exit_now_later(signum)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
+    if args.parent_fd is not None:
+        _watch_parent(args.parent_fd, stop)
     try:
         session = Z.open_session(Z.config_from_args(args))
     except Exception as exc:

@@ -293,6 +293,12 @@ void Robot::start() {
   s_.last_seen_ms = s_.t_ms;
   s_.crossing_end = -1.0f;
   s_.tick_fresh = true;  // the first sample sets the tick sensors' state, without an edge
+  // the wheels are at rest: the edge-timed speed restarts at 0 from this instant, so a run's
+  // first speed estimate does not depend on how long the robot stood still (as the model)
+  s_.v_meas[0] = s_.v_meas[1] = 0.0f;
+  s_.edge_c[0] = s_.counts_l;
+  s_.edge_c[1] = s_.counts_r;
+  s_.edge_t_us[0] = s_.edge_t_us[1] = (s_.boot_ms + s_.t_ms) * 1000u;
   // Timeout: three times the expected duration plus 10 s (as simswarm.firmware), in integer
   // milliseconds: UMBmark laps x (4 sides at v + 4 quarter turns of L = 42.7 mm at 40 mm/s
   // (6.707 s) + 8 s of stops); a line run (its length + 400 mm of leads) at v, the circuit's
