@@ -310,7 +310,7 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
         "--parent-fd",
         type=int,
         help="a pipe's read end held by the parent: its end-of-file (the parent gone) stops "
-        f"the simulator (exiting at most {SHUTDOWN_GRACE_S:.0f} s later)",
+        f"the simulator (exiting at most {ORPHAN_GRACE_S:.0f} s later)",
     )
     parser.add_argument(
         "--log-level", default="info", choices=["debug", "info", "warning", "error"]
@@ -319,31 +319,34 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     return parser
 
 
-#: Seconds an orderly shutdown may take after SIGINT/SIGTERM before the process exits anyway.
-SHUTDOWN_GRACE_S = 5.0
+#: Seconds an orderly shutdown may take after SIGINT/SIGTERM before the process exits anyway
+#: (a loaded machine can take several seconds to close a fleet's Zenoh entities).
+SHUTDOWN_GRACE_S = 20.0
+#: The same once the parent is gone: its bus is gone too, nothing is left to close cleanly.
+ORPHAN_GRACE_S = 3.0
 
 
-def _exit_now(signum: int) -> None:
-    print(f"odocal-sim: shutdown took over {SHUTDOWN_GRACE_S:.0f} s; exiting", file=sys.stderr)
+def _exit_now(signum: int, grace_s: float) -> None:
+    print(f"odocal-sim: shutdown took over {grace_s:.0f} s; exiting", file=sys.stderr)
     sys.stderr.flush()
     os._exit(128 + signum)
 
 
 def _watch_parent(fd: int, stop: threading.Event) -> None:
-    """Stop (and exit at most :data:`SHUTDOWN_GRACE_S` later) once ``fd`` reads end-of-file."""
+    """Stop (and exit at most :data:`ORPHAN_GRACE_S` later) once ``fd`` reads end-of-file."""
 
     def watch() -> None:
         while os.read(fd, 64):
             pass
         log.warning("the parent is gone: stopping")
         stop.set()
-        _exit_now_later(signal.SIGTERM)
+        _exit_now_later(signal.SIGTERM, ORPHAN_GRACE_S)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _exit_now_later(signum: int) -> None:
-    watchdog = threading.Timer(SHUTDOWN_GRACE_S, _exit_now, (signum,))
+def _exit_now_later(signum: int, grace_s: float = SHUTDOWN_GRACE_S) -> None:
+    watchdog = threading.Timer(grace_s, _exit_now, (signum, grace_s))
     watchdog.daemon = True
     watchdog.start()
 

@@ -40,9 +40,7 @@ def register() -> None:
 
 class UsbLink:
     """One robot's USB link as the host sees it: the handle a ``sim://`` port does I/O with.
-
-    Its fields belong to the :class:`FleetHost` and change only under the host's lock.
-    """
+    Its fields belong to the :class:`FleetHost` and change only under the host's lock."""
 
     def __init__(
         self, index: int, robot_id: str, rng: np.random.Generator, lock: threading.RLock
@@ -57,8 +55,8 @@ class UsbLink:
         self.replug_at: float | None = None
         self.loss = 0.0
         self.flip = 0.0
-        # virtual clock: this port's reader blocks on its own condition (the host's lock), so
-        # an advance wakes only the readers it satisfies
+        # virtual clock: the reader blocks on its own condition (the host's lock): an advance
+        # wakes only the readers it satisfies
         self.wake = threading.Condition(lock)
         self.waiting = False
         self.polled = False  # the last call was an empty in_waiting poll
@@ -71,8 +69,6 @@ class FleetHost:
 
     Parameters
     ----------
-    scenario
-        The scenario.
     clock
         ``realtime`` or ``virtual`` (:mod:`odocal.simswarm.sim_url`).
     speed
@@ -86,11 +82,10 @@ class FleetHost:
     Notes
     -----
     The virtual clock has no thread of its own: the last reader to block while every other
-    open port is blocked too drives it (:meth:`_advance_virtual`), stepping the fleet a quantum
-    at a time until some blocked reader has its bytes or its timeout, and wakes only those,
-    one at a time: the next when the one before blocks again (:meth:`_next_turn`), so they
-    never contend for the lock and the GIL. One advance therefore costs O(robots) bookkeeping
-    and as many thread hand-offs as readers it satisfies.
+    open port is blocked too drives it (:meth:`_advance_virtual`), a quantum at a time until
+    some blocked reader has its bytes or its timeout; it wakes only those, one at a time (the
+    next when the one before blocks again: :meth:`_next_turn`), so they never contend for the
+    lock and the GIL. While the fleet is idle it rests at real-time pace until a host writes.
     """
 
     def __init__(
@@ -124,8 +119,8 @@ class FleetHost:
         self._waiting = 0  # ... and, of them, readers blocked until the clock moves
         self._awaiting: dict[UsbLink, int] = {}  # written to, reply due by this step
         self._turns: collections.deque[UsbLink] = collections.deque()  # released, not yet woken
-        #: virtual clock: advances, fleet.step calls, readers woken (for benchmarks)
-        self.stats = {"advances": 0, "step_calls": 0, "wakeups": 0, "step_s": 0.0}
+        #: virtual clock: advances, fleet.step calls, readers woken, idle rests (benchmarks)
+        self.stats = {"advances": 0, "step_calls": 0, "wakeups": 0, "step_s": 0.0, "idle_rests": 0}
         self._thread: threading.Thread | None = None
         self._stop = False
 
@@ -397,8 +392,16 @@ class FleetHost:
             if awaiting:
                 for lk in [lk for lk, until in awaiting.items() if until <= k]:
                     del awaiting[lk]  # no reply within a quantum (lost request?)
+            n = 1 if awaiting else q - k % q
+            if not awaiting and fleet.idle() and not fleet.has_input():
+                # nothing happens until a host writes (which wakes this): rest in real time
+                n = max(n, min(first_deadline - k, 1000 // fleet.control_ms))
+                self.stats["idle_rests"] += 1
+                self.cond.wait(n * fleet.control_ms / 1000.0)
+                if awaiting or fleet.has_input():
+                    continue
             t0 = time.perf_counter()
-            fleet.step(1 if awaiting else q - k % q)
+            fleet.step(n)
             self.stats["step_s"] += time.perf_counter() - t0
             self.stats["step_calls"] += 1
             got, changed = self._pump()
@@ -468,10 +471,8 @@ _HOSTS_LOCK = threading.Lock()
 
 
 def host_for(url: str | SimUrl) -> FleetHost:
-    """The shared :class:`FleetHost` a ``sim://`` URL opens (created on first use).
-
-    Use it in tests to reach the fleet behind a port: ``host_for(url).fleet``.
-    """
+    """The shared :class:`FleetHost` a ``sim://`` URL opens (created on first use); tests reach
+    the fleet behind a port with ``host_for(url).fleet``."""
     u = SimUrl.parse(url) if isinstance(url, str) else url
     path = resolve_scenario(u.scenario)
     key = (str(path), u.seed, u.clock, u.speed, u.fault_seed, u.quantum_ms)
