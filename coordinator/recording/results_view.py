@@ -10,7 +10,6 @@ All static. Pure: returns ``(entity path, [archetypes])``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -19,19 +18,15 @@ import rerun as rr
 
 from odocal.coordinator.recording.blueprint import PHASES, Entities
 from odocal.coordinator.results.fleet_text import fleet_markdown
-from odocal.coordinator.results.statistics_text import appendix_markdown, statistics_markdown
+from odocal.coordinator.results.statistics_text import (
+    appendix_markdown,
+    fmt,
+    statistics_markdown,
+)
 
 PARAMS = ("wheel_radius_left_mm", "wheel_radius_right_mm", "half_wheelbase_mm")
 SHORT = {"wheel_radius_left_mm": "R_l", "wheel_radius_right_mm": "R_r", "half_wheelbase_mm": "L"}
 PHASE_COLOURS = {"baseline": (235, 110, 80), "calibrated": (90, 200, 120)}
-
-
-def _f(v: Any, nd: int = 3) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "–"
-    if isinstance(v, float):
-        return f"{v:.2e}" if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e5) else f"{v:.{nd}f}"
-    return str(v)
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -131,8 +126,8 @@ def _linear_entities(robots: Mapping[str, Any]) -> Entities:
         for ph in PHASES:
             e = errs[ph][i]
             cells += [
-                _f(float(np.mean(e)), 2) if e else "–",
-                _f(float(np.mean(np.abs(e))), 2) if e else "–",
+                fmt(float(np.mean(e)), 2) if e else "–",
+                fmt(float(np.mean(np.abs(e))), 2) if e else "–",
                 len(e),
             ]
         rows.append(cells)
@@ -157,7 +152,7 @@ def _est(e: Mapping[str, Any] | None) -> str:
     if not e:
         return "–"
     ci = e.get("ci95") or [None, None]
-    return f"{_f(e.get('value'))} ± {_f(e.get('se'))} [{_f(ci[0])}, {_f(ci[1])}]"
+    return f"{fmt(e.get('value'))} ± {fmt(e.get('se'))} [{fmt(ci[0])}, {fmt(ci[1])}]"
 
 
 def _dimensions(robots: Mapping[str, Any]) -> str:
@@ -169,7 +164,7 @@ def _dimensions(robots: Mapping[str, Any]) -> str:
         for what in ("applied", "truth", "nominal"):
             v = r.get(what) or {}
             if v:
-                rows.append([rid, f"*{what}*", *(_f(v.get(p)) for p in PARAMS)])
+                rows.append([rid, f"*{what}*", *(fmt(v.get(p)) for p in PARAMS)])
     head = ["robot", "estimator", *(f"{SHORT[p]} (mm) ± se [95 % CI]" for p in PARAMS)]
     return "## Measured dimensions\n\n" + _table(head, rows)
 
@@ -210,7 +205,13 @@ def _summary(results: Mapping[str, Any]) -> str:
         e = [(_phase(r, ph).get("umbmark") or {}).get("e_max_syst_mm") for ph in PHASES]
         status = r.get("status", "?") + (f" ({r['reason']})" if r.get("reason") else "")
         rows.append(
-            [rid, status, (r.get("applied") or {}).get("version", "–"), _f(e[0], 1), _f(e[1], 1)]
+            [
+                rid,
+                status,
+                (r.get("applied") or {}).get("version", "–"),
+                fmt(e[0], 1),
+                fmt(e[1], 1),
+            ]
         )
     head = ["robot", "status", "params version", "E_max,syst before (mm)", "after (mm)"]
     return (

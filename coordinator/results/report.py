@@ -26,6 +26,7 @@ import numpy as np  # noqa: E402
 from odocal.coordinator.results.fleet_text import fleet_markdown  # noqa: E402
 from odocal.coordinator.results.statistics_text import (  # noqa: E402
     appendix_markdown,
+    fmt,
     statistics_markdown,
 )
 
@@ -159,16 +160,6 @@ def _euclidean(robot: dict, phase: str) -> list[float]:
     return [float(np.hypot(p[0], p[1])) for d in ("cw", "ccw") for p in umb.get(d) or []]
 
 
-def _fmt(v, nd: int = 3) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, float):
-        if v != 0 and (abs(v) < 1e-3 or abs(v) >= 1e5):
-            return f"{v:.2e}"
-        return f"{v:.{nd}f}"
-    return str(v)
-
-
 def _markdown(results: dict) -> str:
     """The report's text: header, then one section per table, in the seed's order."""
     robots = results["robots"]
@@ -202,11 +193,11 @@ def _robots_section(robots: dict) -> list[str]:
         r = robots[rid]
         a = r.get("applied") or {}
         t = r.get("truth") or {}
-        truth = " / ".join(_fmt(t.get(p)) for p in PARAMS) if t else "–"
+        truth = " / ".join(fmt(t.get(p)) for p in PARAMS) if t else "–"
         status = r.get("status", "?") + (f" ({r['reason']})" if r.get("reason") else "")
         out.append(
-            f"| {rid} | {status} | {_fmt(a.get(PARAMS[0]))} | {_fmt(a.get(PARAMS[1]))} | "
-            f"{_fmt(a.get(PARAMS[2]))} | {a.get('version', '–')} | {truth} |"
+            f"| {rid} | {status} | {fmt(a.get(PARAMS[0]))} | {fmt(a.get(PARAMS[1]))} | "
+            f"{fmt(a.get(PARAMS[2]))} | {a.get('version', '–')} | {truth} |"
         )
     return out
 
@@ -227,9 +218,7 @@ def _dimensions_section(robots: dict) -> list[str]:
                     cells.append("–")
                     continue
                 ci = e.get("ci95") or [None, None]
-                cells.append(
-                    f"{_fmt(e['value'])} ± {_fmt(e.get('se'))} [{_fmt(ci[0])}, {_fmt(ci[1])}]"
-                )
+                cells.append(f"{fmt(e['value'])} ± {fmt(e.get('se'))} [{fmt(ci[0])}, {fmt(ci[1])}]")
             out.append(f"| {rid} | {est} | " + " | ".join(cells) + " |")
     return out
 
@@ -247,7 +236,7 @@ def _linear_section(robots: dict) -> list[str]:
         row = [np.mean(b) if b else None, np.mean(np.abs(b)) if b else None]
         row += [np.mean(a) if a else None, np.mean(np.abs(a)) if a else None]
         out.append(
-            f"| {rid} | " + " | ".join(_fmt(None if v is None else float(v), 2) for v in row) + " |"
+            f"| {rid} | " + " | ".join(fmt(None if v is None else float(v), 2) for v in row) + " |"
         )
     return out
 
@@ -264,7 +253,7 @@ def _umbmark_section(robots: dict) -> list[str]:
         b = _umb(robots[rid], "baseline").get("e_max_syst_mm")
         a = _umb(robots[rid], "calibrated").get("e_max_syst_mm")
         ratio = b / a if a and b else None
-        out.append(f"| {rid} | {_fmt(b, 1)} | {_fmt(a, 1)} | {_fmt(ratio, 1)} |")
+        out.append(f"| {rid} | {fmt(b, 1)} | {fmt(a, 1)} | {fmt(ratio, 1)} |")
     return out
 
 

@@ -18,7 +18,9 @@ import numpy as np
 PHASES = ("baseline", "calibrated")
 
 
-def _fmt(v: Any, nd: int = 3) -> str:
+def fmt(v: Any, nd: int = 3) -> str:
+    """A number as the report prints it: ``nd`` decimals, scientific when tiny or huge, "–"
+    for missing or non-finite values."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
     if isinstance(v, float):
@@ -53,7 +55,7 @@ def _p_cell(t: Mapping[str, Any] | None) -> tuple[str, str]:
     """(Holm-adjusted p, BH q) of a test as table cells (raw p when no adjusted one)."""
     if not t:
         return "–", "–"
-    return _fmt(t.get("p_adjusted", t.get("p"))), _fmt(t.get("q_fleet"))
+    return fmt(t.get("p_adjusted", t.get("p"))), fmt(t.get("q_fleet"))
 
 
 def _before_after(
@@ -63,11 +65,11 @@ def _before_after(
     b, a = (values(robot, ph) for ph in PHASES)
     if not b or not a:
         return "–"
-    cell = f"{_fmt(float(np.mean(b)), nd)} → {_fmt(float(np.mean(a)), nd)}"
+    cell = f"{fmt(float(np.mean(b)), nd)} → {fmt(float(np.mean(a)), nd)}"
     eff = (test or {}).get("effect_size") or {}
     for name, v in eff.items():
         short = name.replace("Cohen's ", "")
-        cell += f" ({short} {_fmt(v, 1)})"
+        cell += f" ({short} {fmt(v, 1)})"
     return cell
 
 
@@ -76,7 +78,7 @@ def _separation_cell(robot: Mapping[str, Any]) -> str:
     if not sep:
         return "–"
     lo, hi = sep["ci95_mm"]
-    return f"{_fmt(sep['value_mm'], 1)} [{_fmt(lo, 1)}, {_fmt(hi, 1)}]"
+    return f"{fmt(sep['value_mm'], 1)} [{fmt(lo, 1)}, {fmt(hi, 1)}]"
 
 
 def _compact_table(robots: Mapping[str, Any]) -> list[str]:
@@ -139,12 +141,12 @@ def statistics_markdown(robots: Mapping[str, Any], fleet: Mapping[str, Any]) -> 
 
 def _appendix_row(who: str, name: str, t: Mapping[str, Any]) -> str:
     eff = t.get("effect_size") or {}
-    effect = ", ".join(f"{k} {_fmt(v, 2)}" for k, v in eff.items()) or "–"
-    df = ", ".join(_fmt(float(v), 1) for v in t.get("df") or []) or "–"
+    effect = ", ".join(f"{k} {fmt(v, 2)}" for k, v in eff.items()) or "–"
+    df = ", ".join(fmt(float(v), 1) for v in t.get("df") or []) or "–"
     test = f"{name}: {t.get('test', '')}".replace("|", "\\|")  # a cell, not a column break
     return (
-        f"| {who} | {test} | {_fmt(t.get('statistic'))} | {df} | "
-        f"{_fmt(t.get('p'))} | {_fmt(t.get('p_adjusted'))} | {_fmt(t.get('q_fleet'))} | "
+        f"| {who} | {test} | {fmt(t.get('statistic'))} | {df} | "
+        f"{fmt(t.get('p'))} | {fmt(t.get('p_adjusted'))} | {fmt(t.get('q_fleet'))} | "
         f"{effect} | {t.get('n', '–')} | {t.get('assumption', '')} |"
     )
 
