@@ -30,6 +30,9 @@ from odocal.simswarm.fleet import Fleet
 from odocal.simswarm.sim_url import SimUrl, corrupt, default_speed, fault_rng, resolve_scenario
 
 BOOTLOADER_S = 8.0
+#: Virtual clock: every robot idle and no host write for this long (wall s): rest in real time
+#: until a write (a campaign's gaps are shorter; a simulator left alone costs no CPU).
+IDLE_AFTER_S = 1.0
 
 
 def register() -> None:
@@ -72,8 +75,7 @@ class FleetHost:
     clock
         ``realtime`` or ``virtual`` (:mod:`odocal.simswarm.sim_url`).
     speed
-        Real-time factor for ``realtime`` (0 = as fast as possible; None =
-        :func:`default_speed`).
+        Real-time factor of ``realtime`` (0: as fast as possible; None: :func:`default_speed`).
     fault_seed
         Seed of the per-robot fault streams (default the scenario seed).
     quantum_ms
@@ -123,6 +125,7 @@ class FleetHost:
         self.stats = {"advances": 0, "step_calls": 0, "wakeups": 0, "step_s": 0.0, "idle_rests": 0}
         self._thread: threading.Thread | None = None
         self._stop = False
+        self._last_write = time.monotonic()
 
     # ---------------------------------------------------------------------- ports and links
     def link(self, robot_id: str) -> UsbLink:
@@ -221,6 +224,7 @@ class FleetHost:
                 raise SerialException("write failed: device disconnected")
             fleet = self.fleet
             fleet.write(link.index, corrupt(data, link.rng, link.loss, link.flip))
+            self._last_write = time.monotonic()
             if self.quantum_steps > 1:  # the reply is delivered exactly (within one quantum)
                 self._awaiting[link] = fleet.step_index + self.quantum_steps
             self.cond.notify_all()  # a free-running clock resting on an idle fleet wakes up
@@ -296,12 +300,8 @@ class FleetHost:
 
     # ------------------------------------------------------------------------- virtual clock
     def _ready(self, link: UsbLink) -> bool:
-        return (
-            not link.plugged
-            or link.port is None
-            or len(link.to_host) >= link.need
-            or self.fleet.step_index >= link.deadline
-        )
+        gone = not link.plugged or link.port is None
+        return gone or len(link.to_host) >= link.need or self.fleet.step_index >= link.deadline
 
     def _release(self, link: UsbLink, later: bool = False) -> None:
         """Stop counting ``link``'s reader as blocked and wake it (lock held); ``later``: when
@@ -359,12 +359,10 @@ class FleetHost:
         return self._take(link, size) if take else b""
 
     def _advance_virtual(self, own: UsbLink | None = None, max_steps: int = 100_000) -> None:
-        """Step until a blocked reader is satisfied; release those.
-
-        Steps a quantum at a time, except while a robot owes a reply to a host write (then one
-        control period at a time, so request → reply takes the firmware's own time, as on a
-        wire, while unsolicited output is batched per quantum).
-        """
+        """Step until a blocked reader is satisfied; release those. A quantum at a time, except
+        while a robot owes a reply to a host write (then one control period at a time, so
+        request → reply takes the firmware's own time, as on a wire, while unsolicited output
+        is batched per quantum)."""
         fleet = self.fleet
         self.stats["advances"] += 1
         waiting = [lk for lk in self.links if lk.waiting]
@@ -393,7 +391,8 @@ class FleetHost:
                 for lk in [lk for lk, until in awaiting.items() if until <= k]:
                     del awaiting[lk]  # no reply within a quantum (lost request?)
             n = 1 if awaiting else q - k % q
-            if not awaiting and fleet.idle() and not fleet.has_input():
+            quiet = time.monotonic() - self._last_write > IDLE_AFTER_S
+            if quiet and not awaiting and fleet.idle() and not fleet.has_input():
                 # nothing happens until a host writes (which wakes this): rest in real time
                 n = max(n, min(first_deadline - k, 1000 // fleet.control_ms))
                 self.stats["idle_rests"] += 1
