@@ -473,7 +473,10 @@ def case_serial(
     A lost byte shortens (truncates) the frame it was in, a lost delimiter merges two frames:
     the decoders see truncated, bad-COBS, bad-CRC and oversize frames. A run whose Segment or
     Result frame is lost ends ``aborted``/``frames_lost`` and is redone; ``attempts`` (> 0)
-    raises ``--max-attempts`` for the high rates, where a circuit run is lost ~1 time in 3.
+    raises ``--max-attempts`` where the default 3 is not enough for the rate: a linear run's
+    lifecycle, Segment and Result frames are ≈ 124 bytes, lost with p ≈ 0.12 at 1e-3 per byte,
+    so three attempts in a row fail p³ ≈ 0.16 % of the time, a 24-run campaign fails a robot a
+    few per cent of the time; at 3e-3 a circuit run is lost ~1 time in 3.
     """
     campaign = list(MEDIUM if campaign is None else campaign)
     if attempts:
@@ -654,7 +657,7 @@ def _last_line(text: str) -> str:
 #: name -> (case function, its keyword arguments), in the order of the table.
 CASES: dict[str, tuple[Callable[..., Outcome], dict]] = {
     "loss-1e-4": (case_serial, {"kind": "loss", "rate": 1e-4}),
-    "loss-1e-3": (case_serial, {"kind": "loss", "rate": 1e-3}),
+    "loss-1e-3": (case_serial, {"kind": "loss", "rate": 1e-3, "attempts": 5}),
     "loss-3e-3": (case_serial, {"kind": "loss", "rate": 3e-3, "attempts": 8}),
     "flip-1e-4": (case_serial, {"kind": "flip", "rate": 1e-4}),
     "flip-1e-3": (case_serial, {"kind": "flip", "rate": 1e-3}),
