@@ -66,19 +66,21 @@ def test_agent_killed_mid_run_is_retried_and_others_carry_on(tmp_path):
 
     procs = {"A": sim("A"), "B": sim("B")}
     try:
-        running = _wait(
+        _wait(
             lambda: _rows(db, "SELECT run_id FROM runs WHERE robot_id='A' AND status='running'"),
             120,
             "a run of A in progress",
-        )[0][0]
+        )
         procs["A"].send_signal(signal.SIGKILL)
         procs["A"].wait(10)
         killed_at = time.time()
-        _wait(
-            lambda: _rows(db, "SELECT 1 FROM runs WHERE run_id=? AND status='aborted'", (running,)),
+        # the run A was in when it died (or, had that one just completed, the next it was
+        # sent): on the virtual clock a run can finish between the query above and the kill
+        running = _wait(
+            lambda: _rows(db, "SELECT run_id FROM runs WHERE robot_id='A' AND status='aborted'"),
             30,
             "the interrupted run recorded aborted",
-        )
+        )[0][0]
         # B goes on while A is away
         b_before = len(_rows(db, "SELECT 1 FROM runs WHERE robot_id='B' AND status='completed'"))
         _wait(
