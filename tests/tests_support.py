@@ -3,10 +3,8 @@
 import queue
 import time
 
-SCENARIO_TWO = """
-seed = 11
-fleet = "e2e"
-[[robot]]
+#: Two robots' [[robot]] tables (the seed's A and B, representative), for scenario texts.
+ROBOTS_AB = """[[robot]]
 id = "A"
 wheel_radius_left_mm = 16.21
 wheel_radius_right_mm = 16.27
@@ -17,6 +15,8 @@ wheel_radius_left_mm = 16.30
 wheel_radius_right_mm = 16.22
 half_wheelbase_mm = 42.80
 """
+
+SCENARIO_TWO = 'seed = 11\nfleet = "e2e"\n' + ROBOTS_AB
 
 SHORT = ["--linear-runs", "4", "--umbmark-runs", "2", "--circuit-runs", "3"]
 

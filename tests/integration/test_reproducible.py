@@ -16,26 +16,18 @@ import subprocess
 import sys
 
 import pytest
-from tests_support import SHORT
+from tests_support import ROBOTS_AB, SHORT
 
-SCENARIO = """
-seed = 23
-[[robot]]
-id = "A"
-wheel_radius_left_mm = 16.21
-wheel_radius_right_mm = 16.27
-half_wheelbase_mm = 42.95
-[[robot]]
-id = "B"
-wheel_radius_left_mm = 16.30
-wheel_radius_right_mm = 16.22
-half_wheelbase_mm = 42.80
-[[robot]]
+SCENARIO = (
+    "seed = 23\n"
+    + ROBOTS_AB
+    + """[[robot]]
 id = "C"
 wheel_radius_left_mm = 16.25
 wheel_radius_right_mm = 16.25
 half_wheelbase_mm = 42.87
 """
+)
 
 #: Per robot, everything results.json derives from the runs (its ``truth`` is the scenario's).
 COMPARED = ("status", "estimates", "applied", "phases", "tests", "runs")

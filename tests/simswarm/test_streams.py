@@ -14,6 +14,7 @@ from __future__ import annotations
 import msgspec
 import numpy as np
 import pytest
+from tests_support import ROBOTS_AB
 
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
@@ -21,21 +22,7 @@ from odocal.simswarm.fleet import Fleet
 from odocal.simswarm.physics import Physics, PhysicsConfig
 from odocal.simswarm.streams import DrawBlocks, run_stream
 
-SCENARIO = """
-seed = {seed}
-[[robot]]
-id = "A"
-wheel_radius_left_mm = 16.21
-wheel_radius_right_mm = 16.27
-half_wheelbase_mm = 42.95
-[[robot]]
-id = "B"
-wheel_radius_left_mm = 16.30
-wheel_radius_right_mm = 16.22
-half_wheelbase_mm = 42.80
-[noise]
-encoder_glitch_rate = {glitch}
-"""
+SCENARIO = "seed = {seed}\n" + ROBOTS_AB + "[noise]\nencoder_glitch_rate = {glitch}\n"
 
 A, B = 0, 1
 LINEAR = {"procedure": sp.Procedure.LINEAR, "direction": 0, "start_on_button": 1}
