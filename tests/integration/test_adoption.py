@@ -69,6 +69,8 @@ def _adopt(coordinator, fakes: int, expect: int):
     real = [f"robot{k}" for k in range(expect)]
     crowd = Crowd(endpoint, fb.keys, fakes, real)
     try:
+        # every token known first: the liar and the fakes are candidates, not late arrivals
+        assert len(fb.wait_for_robots(expect=fakes + len(real) + 1, timeout=60)) >= fakes + 3
         threads = threading.active_count()
         t0 = time.monotonic()
         found = fb.discover(timeout=60.0, expect=expect, limit=expect)
@@ -90,6 +92,8 @@ def test_expect_adopts_at_most_n_and_names_the_rest(coordinator) -> None:
     endpoint, fb = coordinator
     crowd = Crowd(endpoint, fb.keys, 0, ["r1", "r2", "r3"])
     try:
+        # all three tokens known first, so the third is a candidate beyond the limit
+        assert {"r1", "r2", "r3"} <= fb.wait_for_robots(robots=["r1", "r2", "r3"], timeout=30)
         found = fb.discover(timeout=30.0, robots=None, expect=2, limit=2)
         assert len(found.adopted) == 2
         others = set(found.left_out) | set(found.not_robots)
