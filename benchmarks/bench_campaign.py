@@ -386,24 +386,33 @@ def measure(
 
 # --- py-spy: where the Python time of each process goes --------------------------------------
 #: Category of a sample: the first frame from the leaf whose file matches (order matters).
-_SIM = "fleet|physics|sensors|firmware|firmware_host|procedures|eeprom"
-_EST = "analysis|joint_estimator|umbmark|seed_estimator|runs|bounds"
+_SIM = (
+    "fleet|physics|sensors|firmware|firmware_host|procedures|eeprom|control_loop|serial_ports"
+    "|operator|truth|world|ink|detection|encoders|streams"
+)
+_AGENT = "link|bridge|assembly|runs|params_sync|commands|endpoints|refusals"
 CATEGORIES: list[tuple[str, re.Pattern]] = [
     (name, re.compile(rx))
     for name, rx in (
         ("simulation", rf"simswarm/({_SIM})\.py"),
-        ("sim virtual clock + serial", r"simswarm/(transport|protocol_sim)\.py"),
+        ("sim virtual clock + serial", r"simswarm/(transport|protocol_sim|sim_url)\.py"),
         ("sim truth + measure publishing", r"simswarm/busfleet\.py"),
-        ("serial framing", r"schemas/serial_protocol\.py"),
-        ("agent", r"agent/(link|bridge|assembly)\.py"),
-        ("bus client + codec", r"agent/(busclient|zsession)\.py|schemas/(bus|keys)\.py|zenoh"),
+        ("serial framing", r"schemas/serial_(protocol|messages)\.py"),
+        ("agent", rf"agent/({_AGENT})\.py"),
+        (
+            "bus client + codec",
+            r"agent/(busclient|zsession)\.py|schemas/(bus|bus_messages|keys)\.py|zenoh",
+        ),
         ("store", r"coordinator/store\.py|sqlite3"),
-        ("rerun logging", r"coordinator/(rerun_\w+|campaign_rerun)\.py|rerun_sdk|/rerun/"),
-        ("statistics (results.json)", r"coordinator/statistics\.py"),
-        ("estimation", rf"coordinator/({_EST})\.py"),
-        ("report", r"coordinator/(report|export)\.py|matplotlib"),
+        ("rerun logging", r"coordinator/recording/|rerun_sdk|/rerun/"),
+        (
+            "statistics (results.json)",
+            r"coordinator/estimation/(statistics|fleet|separation|print_check)\.py",
+        ),
+        ("estimation", r"coordinator/estimation/"),
+        ("report", r"coordinator/results/|matplotlib"),
         ("coordinator bus", r"coordinator/fleet_bus\.py"),
-        ("scheduler", r"coordinator/(campaign|plan|track_pool|operator|fleet_run|cli)\.py"),
+        ("scheduler", r"coordinator/campaign/|coordinator/(app|cli|sim_process)\.py"),
     )
 ]
 

@@ -1,7 +1,7 @@
 r"""Log a calibration campaign to Rerun: :class:`FleetRecorder`, a pure logging façade.
 
 The coordinator decides *when* to log; this module only turns plain numpy arrays and the
-``results.json`` dict into Rerun entities (layout and blueprint: :mod:`.rerun_blueprint`).
+``results.json`` dict into Rerun entities (layout and blueprint: :mod:`.blueprint`).
 
 Sinks: :mod:`.rerun_sinks` (``--rerun save|serve|connect|off``).
 
@@ -11,7 +11,7 @@ simulated fleet) land in one recording when they stream to one viewer, and their
 files merge when opened together.
 
 The roots ``tracks`` and ``fleet`` carry ``Transform3D(scale=[1, -1, 1])`` so the floor reads y up
-(content: :mod:`.rerun_entities`, :mod:`.rerun_results`).
+(content: :mod:`.entities`, :mod:`.results_view`).
 """
 
 from __future__ import annotations
