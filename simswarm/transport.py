@@ -391,8 +391,8 @@ class FleetHost:
                 for lk in [lk for lk, until in awaiting.items() if until <= k]:
                     del awaiting[lk]  # no reply within a quantum (lost request?)
             n = 1 if awaiting else q - k % q
-            quiet = time.monotonic() - self._last_write > IDLE_AFTER_S
-            if quiet and not awaiting and fleet.idle() and not fleet.has_input():
+            quiet = not awaiting and time.monotonic() - self._last_write > IDLE_AFTER_S
+            if quiet and fleet.idle() and not fleet.has_input():  # cheap tests first: hot path
                 # nothing happens until a host writes (which wakes this): rest in real time
                 n = max(n, min(first_deadline - k, 1000 // fleet.control_ms))
                 self.stats["idle_rests"] += 1
