@@ -24,7 +24,9 @@ RunId = Annotated[str, msgspec.Meta(min_length=1, max_length=64, pattern=r"^[A-Z
 EndOffsetMM = Annotated[float, msgspec.Meta(ge=-10_000.0, le=10_000.0)]
 #: A measured heading change, degrees, wrapped to (−180, 180].
 HeadingDeg = Annotated[float, msgspec.Meta(gt=-180.0, le=180.0)]
-Procedure = Literal["circuit", "linear", "umbmark", "umbmark_target"]
+Procedure = Literal["circuit", "linear", "umbmark", "umbmark_target", "turn_around", "move"]
+#: A turn of a ``move``, degrees, CCW positive, at most half a turn either way.
+TurnDeg = Annotated[float, msgspec.Meta(ge=-180.0, le=180.0)]
 Direction = Literal["ccw", "cw"]
 Edition = Literal["standard", "turtle", "hyper", ""]
 Reading = Annotated[int, msgspec.Meta(ge=0, le=1000)]
@@ -128,10 +130,15 @@ class RunCmd(BusMessage, **_tag("RunCmd", 1)):
     ``procedure``: ``circuit`` (the calibration circuit), ``linear`` (the straight strip),
     ``umbmark`` (odometry-driven squares) or ``umbmark_target`` (the square from the station's
     start S, crossing the pose target slowly on leg 1 and searching for it afterwards; ``size_mm``
-    at least 490). ``laps``: circuit laps / UMBmark squares (1–10).
-    ``speed_mm_s``: 10–1000. ``size_mm``: square side, strip length or circuit straight,
-    100–5000 mm. ``telemetry_period_ms``: 0 (none) to 60000. ``start_on_button``: wait for the
-    robot's button A before driving.
+    at least 490), ``turn_around`` (follow the line to its end, stop, turn 180° on the spot
+    towards ``direction``: ccw = left; ``size_mm`` the most line it follows before giving up,
+    ``line_end_not_found``) or ``move`` (odometry only: turn on the spot by ``turn_deg``, drive
+    ``distance_mm`` straight, turn by ``final_turn_deg``; a zero part is skipped; the agent sends
+    a serial ``Move``, ``turn_deg`` × 100 rounded to centidegrees). ``laps``: circuit laps /
+    UMBmark squares (1–10). ``speed_mm_s``: 10–1000. ``size_mm``: square side, strip length or
+    circuit straight, 100–5000 mm. ``telemetry_period_ms``: 0 (none) to 60000.
+    ``start_on_button``: wait for the robot's button A before driving. ``turn_deg``,
+    ``final_turn_deg`` (−180–180, CCW positive) and ``distance_mm`` (0–5000): ``move`` only.
     """
 
     run_id: RunId
@@ -142,6 +149,9 @@ class RunCmd(BusMessage, **_tag("RunCmd", 1)):
     size_mm: Annotated[int, msgspec.Meta(ge=100, le=5000)] = 500
     telemetry_period_ms: Annotated[int, msgspec.Meta(ge=0, le=60000)] = 100
     start_on_button: bool = False
+    turn_deg: TurnDeg = 0.0
+    final_turn_deg: TurnDeg = 0.0
+    distance_mm: Annotated[int, msgspec.Meta(ge=0, le=5000)] = 0
 
 
 class StopCmd(BusMessage, **_tag("StopCmd", 1)):
@@ -241,7 +251,8 @@ class RunEvent(BusMessage, **_tag("RunEvent", 1)):
     Robot events (``run_start``, ``tick``, ``segment_end``, ``run_end``, ``run_abort``,
     ``waiting_button``) carry the robot time ``t_ms`` and both cumulative encoder counts; a
     ``tick`` its ``tick_mask`` (1 = DN1, 2 = DN5), a ``segment_end`` its ``segment_index``, a
-    ``run_abort`` its ``abort_reason`` (``stop``, ``line_lost``, ``timeout``, ``power``).
+    ``run_abort`` its ``abort_reason`` (``stop``, ``line_lost``, ``timeout``, ``power``,
+    ``target_not_found``, ``line_end_not_found``).
     Agent announcements: ``params_in_force`` (``params`` = the set read back from the robot after
     a write, or found at a handshake), ``link_lost`` / ``link_restored`` (``detail`` says why).
     ``event_seq`` counts events per agent.
@@ -268,16 +279,18 @@ class RunResult(BusMessage, **_tag("RunResult", 1)):
 
     ``status`` ``completed`` only if the robot reported success **and** every frame of the run
     arrived; otherwise ``aborted`` with ``abort_reason``: the robot's (``stop``, ``line_lost``,
-    ``timeout``, ``power``) or the agent's (``link_lost``: the serial link dropped mid-run;
-    ``frames_lost``: segments or the result frame were lost to corruption; ``robot_reset``: the
-    robot rebooted mid-run); ``detail`` says more. The partial data is kept.
-    ``frames_dropped``: corrupted serial frames the agent dropped while the run was open (a
-    completed run with ``frames_dropped > 0`` may miss ticks). ``segments``: circuit sections
-    (empty for linear/UMBmark). ``ticks``: every tick crossing. ``crossings``: ``umbmark_target``
-    only, every rising edge over the pose target in arrival order (both fixes; a fix may be
-    incomplete: the host decides what it can use). ``x_mm``, ``y_mm``,
-    ``theta_rad``: the robot's final odometry pose relative to its start pose (``None`` if the
-    Result frame never arrived). ``distance_mm``: linear test only, the odometric forward
+    ``timeout``, ``power``, ``target_not_found``, ``line_end_not_found``) or the agent's
+    (``link_lost``: the serial link dropped mid-run; ``frames_lost``: segments or the result
+    frame were lost to corruption; ``robot_reset``: the robot rebooted mid-run); ``detail`` says
+    more. The partial data is kept. ``frames_dropped``: corrupted serial frames the agent
+    dropped while the run was open (a completed run with ``frames_dropped > 0`` may miss ticks).
+    ``segments``: circuit sections (empty for the other procedures). ``ticks``: every tick
+    crossing (none for ``umbmark``, ``umbmark_target``, ``turn_around``, ``move``).
+    ``crossings``: ``umbmark_target`` only, every rising edge over the pose target in arrival
+    order (both fixes; a fix may be incomplete: the host decides what it can use). ``x_mm``,
+    ``y_mm``, ``theta_rad``: the robot's final odometry pose relative to its start pose
+    (``turn_around``, ``move``: after the last turn; ``None`` if the Result frame never
+    arrived). ``distance_mm``: linear test only, the odometric forward
     distance between the two ticks, D = π(R_l Δe_l + R_r Δe_r)/C with the parameters in force
     (0 otherwise). ``counts_start_*``/``counts_end_*``:
     cumulative counts at run start/end (``None`` if unknown). ``params``: the set in force

@@ -16,13 +16,19 @@ Host → robot:
 2   ParamsGet   —
 3   ParamsSet   version, wheel_radius_left_um, wheel_radius_right_um, half_wheelbase_um,
                 counts_per_rev_milli (validated by the robot before storing)
-4   Run         run_id (uint32), procedure (:class:`Procedure`), direction (:class:`Direction`),
-                laps, speed_mm_s, size_mm (square side, strip or circuit straight length;
-                ``umbmark_target``: the square side, at least :data:`TARGET_MIN_SIDE_MM`),
+4   Run         run_id (uint32), procedure (:class:`Procedure` 0..4; a ``move`` comes as a
+                ``Move``), direction (:class:`Direction`; ``turn_around``: which way it
+                turns), laps, speed_mm_s, size_mm (square side, strip or circuit straight
+                length; ``umbmark_target``: the square side, at least
+                :data:`TARGET_MIN_SIDE_MM`; ``turn_around``: the most line it follows),
                 telemetry_period_ms (0 = no telemetry), start_on_button (0 now, 1 wait for
                 button A)
 5   Stop        —
 6   SetId       robot_id (≤ 8 chars of ``[A-Za-z0-9_-]``)
+7   Move        run_id (uint32), turn_cdeg (−18000..18000: the first turn on the spot,
+                centidegrees, CCW positive), distance_mm (0..5000: the straight leg),
+                final_turn_cdeg (−18000..18000), speed_mm_s (10..1000), telemetry_period_ms,
+                start_on_button (the ``move`` procedure, below)
 ==  ==========  ======================================================================
 
 Robot → host:
@@ -44,7 +50,7 @@ Robot → host:
 22  Segment     run_id, index, kind (:class:`SegmentKind`), delta_left, delta_right (encoder
                 counts between the two tick rising edges that bound the section),
                 duration_ms
-23  Result      run_id, procedure, status (:class:`RunStatus`), n_segments, x_um, y_um,
+23  Result      run_id, procedure (0..5), status (:class:`RunStatus`), n_segments, x_um, y_um,
                 theta_urad (final odometry pose, relative to the run's start pose),
                 distance_um (linear test: the odometric forward distance between the two
                 tick rising edges, D = π(R_l Δe_l + R_r Δe_r)/C with the radii in force —
@@ -79,6 +85,25 @@ crossed 40 mm at 30 mm/s before the first edge, and the 500 mm leg ends 67 mm pa
 serves (|x|, |y| ≤ 200 mm, |θ| ≤ 15°) the last line is at most 690 mm of travel away, so
 750 mm is enough, and short of wandering off the station. The pose fix needs 30 mm/s
 (``notes/station.md``).
+
+Transitions between runs on the station (``turn_around``, ``move``)
+-------------------------------------------------------------------
+``turn_around`` (a ``Run`` with procedure 4): the robot follows the line at ``speed_mm_s`` with
+the circuit's line follower (ticks are crossed as on the circuit but send no ``Event(tick)``
+and no ``Segment``). When the line ends — the line follower's *line lost* condition, the rule
+by which a circuit aborts — it ramps down, stops, settles, turns on the spot by 180° in
+``direction`` (odometric, as a UMBmark turn; ccw = to the left), settles, and sends ``Result``
+ok (the odometry pose relative to the run's start) and ``Event(run_end)``. The line not seen
+at the first sample aborts with ``line_lost``; more than ``size_mm`` of travel without the
+line's end aborts with :attr:`AbortReason.LINE_END_NOT_FOUND`.
+
+``move`` (a ``Move``, tag 7; accepted, refused and reported exactly like a ``Run``:
+``Accept``, ``Event(run_start)``, telemetry, ``Result`` with procedure 5, ``Event(run_end)``):
+odometry only, no line sensing. The robot turns on the spot by ``turn_cdeg``, settles, drives
+``distance_mm`` straight along its new heading under heading hold with a UMBmark leg's
+trapezoid at ``speed_mm_s``, settles, turns by ``final_turn_cdeg`` and settles; a zero part
+is skipped. ``Result`` carries the odometry pose relative to the move's start. A ``Run`` with
+procedure 5 is refused ``bad_argument``.
 """
 
 from __future__ import annotations
@@ -123,10 +148,14 @@ ParamsVersion = Annotated[int, msgspec.Meta(ge=0, le=P.VERSION_MAX)]
 
 
 class Procedure(IntEnum):
+    """``Run.procedure`` (0..4) and ``Result.procedure`` (0..5; 5 = a ``Move``'s run)."""
+
     CIRCUIT = 0
     LINEAR = 1
     UMBMARK = 2
     UMBMARK_TARGET = 3
+    TURN_AROUND = 4
+    MOVE = 5  # a ``Move`` message, never a ``Run``
 
 
 class Direction(IntEnum):
@@ -163,11 +192,14 @@ class EventKind(IntEnum):
 
 
 class AbortReason(IntEnum):
+    """``Event(run_abort).arg``; 6: ``turn_around`` followed ``size_mm`` of line, no end."""
+
     STOP = 1
     LINE_LOST = 2
     TIMEOUT = 3
     POWER = 4
     TARGET_NOT_FOUND = 5
+    LINE_END_NOT_FOUND = 6
 
 
 class SegmentKind(IntEnum):
@@ -220,7 +252,7 @@ class ParamsSet(SerialMessage, tag=3):
 
 class Run(SerialMessage, tag=4):
     run_id: U32
-    procedure: Annotated[int, msgspec.Meta(ge=0, le=3)]
+    procedure: Annotated[int, msgspec.Meta(ge=0, le=4)]
     direction: Annotated[int, msgspec.Meta(ge=0, le=1)]
     laps: Annotated[int, msgspec.Meta(ge=1, le=10)] = 1
     speed_mm_s: Annotated[int, msgspec.Meta(ge=10, le=1000)] = 70
@@ -235,6 +267,30 @@ class Stop(SerialMessage, tag=5):
 
 class SetId(SerialMessage, tag=6):
     robot_id: RobotId
+
+
+#: A turn of a ``Move``: centidegrees, CCW positive, at most half a turn either way.
+TurnCdeg = Annotated[int, msgspec.Meta(ge=-18000, le=18000)]
+
+
+class Move(SerialMessage, tag=7):
+    """The ``move`` procedure: turn, straight leg, final turn (module docstring).
+
+    On the wire ``[7, seq, run_id, turn_cdeg, distance_mm, final_turn_cdeg, speed_mm_s,
+    telemetry_period_ms, start_on_button]``, at most 26 bytes of MessagePack. The golden vector
+    ``move_turn_leg_turn`` (seq 20, run 70004, −90°, 250 mm, +45.5°, 70 mm/s, 100 ms, 0) is the
+    payload ``99 07 14 ce00011174 d1dcd8 ccfa cd11c6 46 64 00`` (fixarray 9, fixint 7, fixint 20,
+    uint32, int16 −9000, uint8 250, uint16 4550, fixints), CRC ``5d0c``, framed
+    ``05 99 07 14 ce 0e 01 11 74 d1 dc d8 cc fa cd 11 c6 46 64 03 5d 0c 00``.
+    """
+
+    run_id: U32
+    turn_cdeg: TurnCdeg
+    distance_mm: Annotated[int, msgspec.Meta(ge=0, le=5000)]
+    final_turn_cdeg: TurnCdeg
+    speed_mm_s: Annotated[int, msgspec.Meta(ge=10, le=1000)] = 70
+    telemetry_period_ms: Annotated[int, msgspec.Meta(ge=0, le=60000)] = 100
+    start_on_button: Flag = 0
 
 
 # --- robot -> host ---------------------------------------------------------------------------
@@ -300,7 +356,7 @@ class Segment(SerialMessage, tag=22):
 
 class Result(SerialMessage, tag=23):
     run_id: U32
-    procedure: Annotated[int, msgspec.Meta(ge=0, le=3)]
+    procedure: Annotated[int, msgspec.Meta(ge=0, le=5)]
     status: Annotated[int, msgspec.Meta(ge=0, le=1)]
     n_segments: U8
     x_um: I32
@@ -327,7 +383,7 @@ class Crossing(SerialMessage, tag=26):
     counts_right: I32
 
 
-HostMessage = HelloReq | ParamsGet | ParamsSet | Run | Stop | SetId
+HostMessage = HelloReq | ParamsGet | ParamsSet | Run | Stop | SetId | Move
 RobotMessage = (
     Hello | Params | Accept | Reject | Telemetry | Event | Segment | Result | Error | Ack | Crossing
 )
@@ -339,6 +395,7 @@ MESSAGE_TYPES: tuple[type[SerialMessage], ...] = (
     Run,
     Stop,
     SetId,
+    Move,
     Hello,
     Params,
     Accept,

@@ -34,7 +34,9 @@ A run: ``Run`` → ``Accept`` | ``Reject`` → ``Event(run_start)`` → ``Teleme
 ``Event(segment_end)`` → ``Result`` → ``Event(run_end)``. An aborted run ends with
 ``Event(run_abort)`` and a ``Result`` with status ``aborted``. The pose-target procedure
 (``umbmark_target``) adds a ``Crossing`` per rising edge of a sensor over the target, sent as it
-happens, between ``Event(run_start)`` and ``Result``.
+happens, between ``Event(run_start)`` and ``Result``. A ``Move`` (``move``: turn, straight,
+turn, odometry only) is a run request like a ``Run``: the same ``Accept`` / ``Reject``,
+retransmission rule and frames (no ticks, no segments), its ``Result`` with procedure 5.
 
 Robustness: :class:`FrameDecoder` never raises on input. Bad COBS, bad CRC, truncated, oversize,
 unknown type or a payload that does not match its message's schema are dropped and counted in
@@ -74,6 +76,7 @@ from odocal.schemas.serial_messages import (
     HelloReq,
     HostMessage,
     Message,
+    Move,
     Params,
     ParamsGet,
     ParamsSet,
@@ -115,6 +118,7 @@ __all__ = [
     "MAX_FRAME_BYTES",
     "MESSAGE_TYPES",
     "Message",
+    "Move",
     "PROTOCOL_VERSION",
     "Params",
     "ParamsGet",

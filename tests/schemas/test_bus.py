@@ -132,3 +132,21 @@ def test_truncated_or_flipped_payloads_never_raise(msg: B.BusMessage, data: st.D
 def test_schema_versions_table() -> None:
     assert B.SCHEMA_VERSIONS["RunResult"] == 1
     assert set(B.SCHEMA_VERSIONS) == {c.__name__ for c in B.MESSAGE_TYPES}
+
+
+def test_run_cmd_of_the_transitions_and_their_bounds() -> None:
+    move = B.RunCmd(run_id="m1", procedure="move", turn_deg=-90.0, distance_mm=250)
+    assert B.decode(B.encode(move)) == move
+    assert (move.final_turn_deg, move.direction) == (0.0, "ccw")
+    turn = B.decode(B.encode(B.RunCmd(run_id="t1", procedure="turn_around", direction="cw")))
+    assert (turn.turn_deg, turn.final_turn_deg, turn.distance_mm) == (0.0, 0.0, 0)
+    for field, value in [("turn_deg", 180.0), ("turn_deg", -180.0), ("final_turn_deg", 180.0),
+                         ("distance_mm", 5000), ("distance_mm", 0)]:  # fmt: skip
+        ok = {**_raw(move), field: value}
+        assert getattr(B.decode(msgspec.msgpack.encode(ok)), field) == value
+    for field, value in [("turn_deg", 180.01), ("turn_deg", -181.0), ("final_turn_deg", 200.0),
+                         ("final_turn_deg", float("nan")), ("distance_mm", 5001),
+                         ("distance_mm", -1), ("distance_mm", 2.5)]:  # fmt: skip
+        bad = {**_raw(move), field: value}
+        with pytest.raises(B.BusDecodeError, match=field):
+            B.decode(msgspec.msgpack.encode(bad))

@@ -77,7 +77,7 @@ MESSAGES = st.one_of(
         sp.Run,
         seq=u16,
         run_id=u32,
-        procedure=st.integers(0, 3),
+        procedure=st.integers(0, 4),
         direction=st.integers(0, 1),
         laps=st.integers(1, 10),
         speed_mm_s=st.integers(10, 1000),
@@ -87,6 +87,17 @@ MESSAGES = st.one_of(
     ),
     st.builds(sp.Stop, seq=u16),
     st.builds(sp.SetId, seq=u16, robot_id=rid),
+    st.builds(
+        sp.Move,
+        seq=u16,
+        run_id=u32,
+        turn_cdeg=st.integers(-18000, 18000),
+        distance_mm=st.integers(0, 5000),
+        final_turn_cdeg=st.integers(-18000, 18000),
+        speed_mm_s=st.integers(10, 1000),
+        telemetry_period_ms=st.integers(0, 60000),
+        start_on_button=st.integers(0, 1),
+    ),
     st.builds(
         sp.Hello,
         seq=u16,
@@ -136,7 +147,7 @@ MESSAGES = st.one_of(
         sp.Result,
         seq=u16,
         run_id=u32,
-        procedure=st.integers(0, 3),
+        procedure=st.integers(0, 5),
         status=st.integers(0, 1),
         n_segments=st.integers(0, 255),
         x_um=i32,
@@ -263,7 +274,64 @@ def test_procedure_and_abort_codes_of_the_pose_target_procedure():
     assert (sp.Fix.START, sp.Fix.END) == (0, 1)
     assert sp.Crossing.__struct_config__.tag == 26
     with pytest.raises(msgspec.ValidationError):
-        msgspec.convert([4, 0, 1, 4, 0], sp.Message)  # no procedure 4
+        msgspec.convert([4, 0, 1, 5, 0], sp.Message)  # a move is a Move, never a Run
+
+
+def test_codes_of_the_transitions():
+    assert (sp.Procedure.TURN_AROUND, sp.Procedure.MOVE) == (4, 5)
+    assert sp.AbortReason.LINE_END_NOT_FOUND == 6
+    assert sp.Move.__struct_config__.tag == 7
+    assert msgspec.convert([4, 0, 1, 4, 1], sp.Message) == sp.Run(
+        seq=0, run_id=1, procedure=4, direction=1
+    )
+    result = [23, 0, 1, 5, 0, 0, 1, 2, 3]  # a Move's Result has procedure 5
+    assert msgspec.convert(result, sp.Message).procedure == sp.Procedure.MOVE
+    with pytest.raises(msgspec.ValidationError):
+        msgspec.convert([23, 0, 1, 6, 0, 0, 1, 2, 3], sp.Message)
+
+
+def _frame(row: list) -> bytes:
+    payload = msgspec.msgpack.encode(row)
+    return cobs.encode(payload + sp.crc16(payload).to_bytes(2, "big")) + b"\x00"
+
+
+MOVE_OK = {"run_id": 1, "turn_cdeg": 0, "distance_mm": 0, "final_turn_cdeg": 0,
+           "speed_mm_s": 70, "telemetry_period_ms": 100, "start_on_button": 0}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("turn_cdeg", 18000), ("turn_cdeg", -18000), ("distance_mm", 5000), ("distance_mm", 0),
+     ("final_turn_cdeg", -18000), ("final_turn_cdeg", 18000), ("speed_mm_s", 10),
+     ("speed_mm_s", 1000), ("telemetry_period_ms", 60000), ("start_on_button", 1),
+     ("run_id", 2**32 - 1)],
+)  # fmt: skip
+def test_move_bounds_are_inclusive(field, value):
+    fields = {**MOVE_OK, field: value}
+    dec = sp.FrameDecoder()
+    assert dec.feed(_frame([7, 3, *fields.values()])) == [sp.Move(seq=3, **fields)]
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("turn_cdeg", 18001), ("turn_cdeg", -18001), ("distance_mm", 5001), ("distance_mm", -1),
+     ("final_turn_cdeg", 18001), ("final_turn_cdeg", -18001), ("speed_mm_s", 9),
+     ("speed_mm_s", 1001), ("telemetry_period_ms", 60001), ("start_on_button", 2),
+     ("run_id", -1), ("run_id", 2**32)],
+)  # fmt: skip
+def test_move_fields_out_of_range_are_bad_payload(field, value):
+    fields = {**MOVE_OK, field: value}
+    dec = sp.FrameDecoder()
+    assert dec.feed(_frame([7, 3, *fields.values()])) == []
+    assert dec.stats.bad_payload == 1
+
+
+def test_the_move_vector_is_the_docstring_example():
+    vec = next(v for v in VECTORS["valid"] if v["name"] == "move_turn_leg_turn")
+    doc = "05 99 07 14 ce 0e 01 11 74 d1 dc d8 cc fa cd 11 c6 46 64 03 5d 0c 00"
+    assert vec["frame"] == doc.replace(" ", "") and " ".join(doc.split()) in " ".join(
+        sp.Move.__doc__.split()
+    )
 
 
 @pytest.mark.parametrize("offsets", [[[38.0, y] for y in (24, 9.5, 0, -9.5, -24)],
