@@ -16,8 +16,8 @@ Host → robot:
 2   ParamsGet   —
 3   ParamsSet   version, wheel_radius_left_um, wheel_radius_right_um, half_wheelbase_um,
                 counts_per_rev_milli (validated by the robot before storing)
-4   Run         run_id (uint32), procedure (:class:`Procedure` 0..4; a ``move`` comes as a
-                ``Move``), direction (:class:`Direction`; ``turn_around``: which way it
+4   Run         run_id (uint32), procedure (:class:`Procedure` 0..4; 5 decodes but is refused
+                ``bad_argument``: a ``move`` comes as a ``Move``), direction (:class:`Direction`; ``turn_around``: which way it
                 turns), laps, speed_mm_s, size_mm (square side, strip or circuit straight
                 length; ``umbmark_target``: the square side, at least
                 :data:`TARGET_MIN_SIDE_MM`; ``turn_around``: the most line it follows),
@@ -251,8 +251,11 @@ class ParamsSet(SerialMessage, tag=3):
 
 
 class Run(SerialMessage, tag=4):
+    """A run request. ``procedure`` 0..4 are run; 5 (``move``) decodes but is refused
+    ``Reject(bad_argument)`` (a move comes as a :class:`Move`); 6 and above are a bad payload."""
+
     run_id: U32
-    procedure: Annotated[int, msgspec.Meta(ge=0, le=4)]
+    procedure: Annotated[int, msgspec.Meta(ge=0, le=5)]
     direction: Annotated[int, msgspec.Meta(ge=0, le=1)]
     laps: Annotated[int, msgspec.Meta(ge=1, le=10)] = 1
     speed_mm_s: Annotated[int, msgspec.Meta(ge=10, le=1000)] = 70

@@ -77,7 +77,7 @@ MESSAGES = st.one_of(
         sp.Run,
         seq=u16,
         run_id=u32,
-        procedure=st.integers(0, 4),
+        procedure=st.integers(0, 5),
         direction=st.integers(0, 1),
         laps=st.integers(1, 10),
         speed_mm_s=st.integers(10, 1000),
@@ -274,7 +274,7 @@ def test_procedure_and_abort_codes_of_the_pose_target_procedure():
     assert (sp.Fix.START, sp.Fix.END) == (0, 1)
     assert sp.Crossing.__struct_config__.tag == 26
     with pytest.raises(msgspec.ValidationError):
-        msgspec.convert([4, 0, 1, 5, 0], sp.Message)  # a move is a Move, never a Run
+        msgspec.convert([4, 0, 1, 6, 0], sp.Message)  # no procedure 6
 
 
 def test_codes_of_the_transitions():
@@ -284,6 +284,8 @@ def test_codes_of_the_transitions():
     assert msgspec.convert([4, 0, 1, 4, 1], sp.Message) == sp.Run(
         seq=0, run_id=1, procedure=4, direction=1
     )
+    # a Run asking for a move decodes (the robot refuses it with bad_argument, not bad_frame)
+    assert msgspec.convert([4, 0, 1, 5, 0], sp.Message).procedure == sp.Procedure.MOVE
     result = [23, 0, 1, 5, 0, 0, 1, 2, 3]  # a Move's Result has procedure 5
     assert msgspec.convert(result, sp.Message).procedure == sp.Procedure.MOVE
     with pytest.raises(msgspec.ValidationError):
