@@ -1,5 +1,5 @@
 """Pure pieces of the bridge: assembling a run's frames into a RunResult, batching telemetry,
-converting serial enums and units to the bus's.
+converting serial enums and units to the bus's (and a ``RunCmd`` to its serial request).
 
 No I/O here: :class:`RunAssembly` and :class:`TelemetryBuffer` are fed serial messages and a
 wall-clock time and return bus messages.
@@ -18,6 +18,8 @@ PROCEDURE = {
     sp.Procedure.LINEAR: "linear",
     sp.Procedure.UMBMARK: "umbmark",
     sp.Procedure.UMBMARK_TARGET: "umbmark_target",
+    sp.Procedure.TURN_AROUND: "turn_around",
+    sp.Procedure.MOVE: "move",
 }
 PROCEDURE_CODE = {v: k for k, v in PROCEDURE.items()}
 DIRECTION = {sp.Direction.CCW: "ccw", sp.Direction.CW: "cw"}
@@ -42,6 +44,7 @@ ABORT_REASON = {
     sp.AbortReason.TIMEOUT: "timeout",
     sp.AbortReason.POWER: "power",
     sp.AbortReason.TARGET_NOT_FOUND: "target_not_found",
+    sp.AbortReason.LINE_END_NOT_FOUND: "line_end_not_found",
 }
 SEGMENT_KIND = {sp.SegmentKind.STRAIGHT: "straight", sp.SegmentKind.TURN: "turn"}
 REJECT_CODE = {
@@ -69,6 +72,33 @@ def _name(table: dict, code: int, what: str) -> str:
 def abort_reason_name(code: int) -> str:
     """Bus name of a serial :class:`~odocal.schemas.serial_protocol.AbortReason`."""
     return _name(ABORT_REASON, code, "reason")
+
+
+def run_request(cmd: B.RunCmd, seq: int, serial_run_id: int) -> sp.Run | sp.Move:
+    """The serial request of a ``RunCmd``: a ``Move`` for ``move`` (turns rounded to
+    centidegrees), else a ``Run``."""
+    if cmd.procedure == "move":
+        return sp.Move(
+            seq=seq,
+            run_id=serial_run_id,
+            turn_cdeg=round(cmd.turn_deg * 100),
+            distance_mm=cmd.distance_mm,
+            final_turn_cdeg=round(cmd.final_turn_deg * 100),
+            speed_mm_s=cmd.speed_mm_s,
+            telemetry_period_ms=cmd.telemetry_period_ms,
+            start_on_button=int(cmd.start_on_button),
+        )
+    return sp.Run(
+        seq=seq,
+        run_id=serial_run_id,
+        procedure=PROCEDURE_CODE[cmd.procedure],
+        direction=DIRECTION_CODE[cmd.direction],
+        laps=cmd.laps,
+        speed_mm_s=cmd.speed_mm_s,
+        size_mm=cmd.size_mm,
+        telemetry_period_ms=cmd.telemetry_period_ms,
+        start_on_button=int(cmd.start_on_button),
+    )
 
 
 def event_to_bus(
@@ -102,6 +132,8 @@ class RunAssembly:
     :class:`~odocal.schemas.bus.RunResult`: ``completed`` only if the Result said ok and every
     segment it announced arrived. Crossings are kept in arrival order whatever the fixes hold
     (a fix with fewer than the target's lines, or an aborted search, is the host's to judge).
+    A transition (``turn_around``, ``move``) sends none of these: its result is the final
+    odometry pose, with no segments, ticks or crossings.
     """
 
     robot_id: str

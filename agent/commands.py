@@ -19,7 +19,7 @@ import zenoh
 
 from odocal.agent import busclient as BC
 from odocal.agent import refusals
-from odocal.agent.assembly import DIRECTION_CODE, EDITION, PROCEDURE_CODE, REJECT_CODE
+from odocal.agent.assembly import EDITION, REJECT_CODE, run_request
 from odocal.agent.link import LinkDown, RequestTimeout
 from odocal.agent.refusals import Refused
 from odocal.schemas import bus as B
@@ -188,18 +188,8 @@ class CommandServer:
         )
         serial = run.serial_run_id
 
-        def build(seq: int) -> sp.Run:
-            return sp.Run(
-                seq=seq,
-                run_id=serial,
-                procedure=PROCEDURE_CODE[cmd.procedure],
-                direction=DIRECTION_CODE[cmd.direction],
-                laps=cmd.laps,
-                speed_mm_s=cmd.speed_mm_s,
-                size_mm=cmd.size_mm,
-                telemetry_period_ms=cmd.telemetry_period_ms,
-                start_on_button=int(cmd.start_on_button),
-            )
+        def build(seq: int) -> sp.Run | sp.Move:
+            return run_request(cmd, seq, serial)
 
         reply: sp.Message | None = None
         try:

@@ -9,7 +9,10 @@ publishes what only a simulator knows:
 * ``robot/<id>/truth``: :class:`~odocal.schemas.bus.TruthBatch` es of true poses (DROP);
 * ``robot/<id>/measure``: after every successful UMBmark run, the simulated operator's
   :class:`~odocal.schemas.bus.Measurement` of the real end pose (truth plus ruler and
-  angle-gauge noise; BLOCK), with the run's bus run id.
+  angle-gauge noise; BLOCK), with the run's bus run id; in hands-off mode, after every
+  completed ``umbmark_target``, the noise-free truth of its classic UMBmark error
+  (``sd_xy_mm`` = ``sd_theta_deg`` = 0, ``note`` ``truth``: for scoring the line-target
+  measurement, never as a measurement).
 
 Used by the ``run`` subcommand of ``odocal-sim`` (:func:`add_run_arguments`,
 :func:`main_run`) and by anything embedding a simulated fleet (:class:`BusFleet`)::
@@ -83,6 +86,7 @@ def sim_url(
     fault_seed: int | None = None,
     seed: int | None = None,
     quantum_ms: int | None = None,
+    hands_off: bool = False,
 ) -> str:
     """The ``sim://`` URL of one robot of ``scenario`` (all robots of one call share a fleet)."""
     query = {"scenario": str(scenario), "clock": clock, "speed": repr(float(speed))}
@@ -96,6 +100,8 @@ def sim_url(
         query["seed"] = str(seed)
     if quantum_ms is not None and clock == "virtual":
         query["quantum_ms"] = str(quantum_ms)
+    if hands_off:
+        query["hands_off"] = "1"
     return f"sim://{robot_id}?{urllib.parse.urlencode(query)}"
 
 
@@ -128,6 +134,8 @@ class BusFleet:
         Serve only these robot ids (default: all).
     publish_truth
         Publish ground truth on ``robot/<id>/truth``.
+    hands_off
+        The hands-off station mode (:class:`~odocal.simswarm.fleet.Fleet`; ``sim://…&hands_off=1``).
     agent_options
         Extra keyword arguments of every :class:`~odocal.agent.bridge.Agent` (on the virtual
         clock its link's ``read_timeout_s`` defaults to :data:`VIRTUAL_READ_TIMEOUT_S`).
@@ -149,6 +157,7 @@ class BusFleet:
         robots: Sequence[str] | None = None,
         publish_truth: bool = True,
         agent_options: dict | None = None,
+        hands_off: bool = False,
     ) -> None:
         self.session = session
         self.scenario_path = resolve_scenario(str(scenario))
@@ -156,7 +165,7 @@ class BusFleet:
         self.fleet = K.check_chunk(fleet or self.scenario.fleet, "fleet")
         self.keys = K.Keys(self.fleet)
         url_opts = dict(clock=clock, speed=speed, loss=loss, flip=flip, fault_seed=fault_seed,
-                        seed=seed, quantum_ms=quantum_ms)  # fmt: skip
+                        seed=seed, quantum_ms=quantum_ms, hands_off=hands_off)  # fmt: skip
         ids = [t.id for t in self.scenario.robots()]
         chosen = list(robots) if robots else ids
         unknown = sorted(set(chosen) - set(ids))
@@ -235,8 +244,9 @@ class BusFleet:
                 y_mm=m.y_mm,
                 theta_deg=m.theta_deg,
                 source="simulator",
-                sd_xy_mm=noise.ruler_sd_mm,
-                sd_theta_deg=noise.angle_gauge_sd_deg,
+                sd_xy_mm=0.0 if m.truth else noise.ruler_sd_mm,
+                sd_theta_deg=0.0 if m.truth else noise.angle_gauge_sd_deg,
+                note="truth" if m.truth else "",
                 t_unix_s=time.time(),
             )
         )
@@ -306,6 +316,12 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     parser.add_argument("--fault-seed", type=int, help="seed of the fault streams")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--no-truth", action="store_true", help="do not publish ground truth")
+    parser.add_argument(
+        "--hands-off",
+        action="store_true",
+        help="the hands-off station: every run on the station, robots placed only for a run "
+        "with start_on_button (or never placed yet); truth of every umbmark_target's error",
+    )
     parser.add_argument(
         "--parent-fd",
         type=int,
@@ -394,6 +410,7 @@ def main_run(args: argparse.Namespace) -> int:
             quantum_ms=args.quantum_ms,
             robots=args.robots.split(",") if args.robots else None,
             publish_truth=not args.no_truth,
+            hands_off=args.hands_off,
         ).start()
         if args.listen:
             for loc in Z.listen_locators(session):

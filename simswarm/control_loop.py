@@ -34,7 +34,8 @@ wheelbase :math:`L`):
    absolute time would make when a run aborts depend on when it started); while a robot
    records a pose fix (``xing_on``, from ``slow_from`` of progress along its leg) the rising
    edges of all five sensors by the same rule (their own armed state ``xlow``, fresh at the
-   fix's first sample).
+   fix's first sample); the travel limit (``travel`` at least ``travel_max``, :math:`+\infty`
+   but while a ``turn_around`` looks for the line's end).
 
 On a leg the forward speed is capped at the target speed ``slow_speed`` once the progress along
 the leg :math:`\ell - r` reaches ``slow_from`` (``umbmark_target``: the pose target's stretch of
@@ -47,8 +48,9 @@ so the two agree robot for robot; such state is reset before it is next used.
 Event bits (``events``): :data:`EV_TICK_LEFT`, :data:`EV_TICK_RIGHT` (DN1, DN5 rising edge while
 the run uses ticks), :data:`EV_CROSS0` shifted by the sensor index (DN1..DN5 rising edges while
 a pose fix records: the bits of :data:`EV_CROSS_ALL`), :data:`EV_LEG_DONE`,
-:data:`EV_TURN_DONE`, :data:`EV_SETTLED`, :data:`EV_LINE_LOST`; :data:`EV_DEADLINE` (the run's
-deadline passed), :data:`EV_TELEMETRY` (telemetry due).
+:data:`EV_TURN_DONE`, :data:`EV_SETTLED`, :data:`EV_LINE_LOST`, :data:`EV_TRAVEL` (the travel
+limit reached); :data:`EV_DEADLINE` (the run's deadline passed), :data:`EV_TELEMETRY`
+(telemetry due).
 """
 
 from __future__ import annotations
@@ -64,6 +66,7 @@ EV_TICK_LEFT, EV_TICK_RIGHT, EV_LEG_DONE, EV_TURN_DONE, EV_SETTLED, EV_LINE_LOST
 EV_DEADLINE, EV_TELEMETRY = 64, 128  # the run's deadline passed; telemetry is due
 EV_CROSS0 = 256  # sensor j's rising edge over the pose target: EV_CROSS0 << j
 EV_CROSS_ALL = 31 * EV_CROSS0
+EV_TRAVEL = 32 * EV_CROSS0  # the travel limit reached (turn_around: no line end in size_mm)
 _LINE, _HEADING, _TURN = 1, 2, 3  # procedures.STEER_*
 _CRUISE, _LEG = 1, 2  # procedures.V_*
 _C_LEG, _C_TURN, _C_SETTLE = 1, 2, 3  # procedures.CHECK_*
@@ -101,7 +104,7 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
      travel, v_meas, edge_t, line_last, line_prev, line_integ, last_seen_ms, leg_x0, leg_y0,
      leg_dx, leg_dy, leg_len, h_target, turn_sign, speed, half_wheelbase, v_sp, u_sp, integ,
      e_prev, settle_cnt, deadline_ms, telem_next, uses_ticks, low, fresh,
-     inner_y, xing_on, xlow, xfresh, slow_from) = state  # fmt: skip
+     inner_y, xing_on, xlow, xfresh, slow_from, travel_max) = state  # fmt: skip
     (step, period_ms, n_run, any_line, all_line, any_heading, any_check_leg, any_turn,
      any_check_turn, any_leg, any_ticks, any_settle, check_lost, any_xing) = gates  # fmt: skip
     (dt, speed_filter, line_floor, line_seen, kp_l, ki_l, kd_l, heading_kp, cross_k, turn_speed,
@@ -259,6 +262,8 @@ def control_period(state, hw_counts, edge_age, readings, gates, consts, commands
                 ev |= EV_SETTLED
         if check_lost and st == _LINE and running and t - last_seen_ms[i] >= line_lost_ms:
             ev |= EV_LINE_LOST
+        if travel[i] >= travel_max[i]:
+            ev |= EV_TRAVEL
         if t >= deadline_ms[i]:
             ev |= EV_DEADLINE
         if t >= telem_next[i]:

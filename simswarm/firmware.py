@@ -32,13 +32,16 @@ Control loop (every ``motion.control_period_ms``, default 10 ms), vectorised ove
    speed lags by a count period, and an active reverse would back the wheel up).
 
 Procedures (``Run.procedure``: circuit, linear, umbmark, umbmark_target) are described in
-:mod:`odocal.simswarm.procedures`. Runs abort with ``Result(status=aborted)`` then
-``Event(run_abort, reason)``: ``Stop``, the line lost for :attr:`FirmwareConfig.line_lost_ms`,
-or a timeout (three times the expected duration plus 10 s); ``umbmark_target`` also with
-``target_not_found``. ``Run`` with ``laps != 1`` for circuit or linear, or ``umbmark_target``
-with a side below :data:`~odocal.schemas.serial_protocol.TARGET_MIN_SIDE_MM`, is rejected (bad
-argument); any message while busy that needs an idle robot
-(``Run``, ``ParamsSet``) is answered with ``Reject(busy)`` / ``Error(bad_state)``.
+:mod:`odocal.simswarm.procedures`, the transitions (``turn_around``, and ``move`` from a
+``Move``) in :mod:`odocal.simswarm.transitions`. Runs abort with ``Result(status=aborted)``
+then ``Event(run_abort, reason)``: ``Stop``, the line lost for
+:attr:`FirmwareConfig.line_lost_ms`, or a timeout (three times the expected duration plus
+10 s); ``umbmark_target`` also with ``target_not_found``, ``turn_around`` with
+``line_end_not_found``. ``Run`` with ``laps != 1`` for circuit or linear, ``umbmark_target``
+with a side below :data:`~odocal.schemas.serial_protocol.TARGET_MIN_SIDE_MM`, or procedure 5
+(a move comes as a ``Move``) is rejected (bad argument); any message while busy that needs an
+idle robot (``Run``, ``Move``, ``ParamsSet``) is answered with ``Reject(busy)`` /
+``Error(bad_state)``.
 
 Cost: every step is one compiled loop over the robots (:mod:`odocal.simswarm.control_loop`);
 blocks for modes no robot is in are skipped (counted with ``np.bincount``), per-robot Python
@@ -72,6 +75,7 @@ from odocal.simswarm.control_loop import (
     EV_TELEMETRY,
     EV_TICK_LEFT,
     EV_TICK_RIGHT,
+    EV_TRAVEL,
     EV_TURN_DONE,
     control_period,
 )
@@ -90,7 +94,9 @@ from odocal.simswarm.procedures import (
     V_LEG,
     Procedures,
     RunContext,
+    RunRequest,
 )
+from odocal.simswarm.transitions import Transitions
 
 FloatArray = NDArray[np.float64]
 
@@ -184,17 +190,20 @@ def geometry_from_scenario(scenario: S.Scenario) -> SN.SensorGeometry:
 class FirmwareHooks:
     """What the world (the simulated fleet) is told by the firmware. Override what you need."""
 
-    def run_accepted(self, i: int, run: sp.Run) -> None:
+    def run_accepted(self, i: int, run: RunRequest) -> None:
         """The robot accepted ``run`` (the operator puts it on the track now)."""
 
-    def run_started(self, i: int, run: sp.Run) -> None:
+    def run_started(self, i: int, run: RunRequest) -> None:
         """The robot starts driving."""
 
-    def run_finished(self, i: int, run: sp.Run, status: int) -> None:
+    def search_started(self, i: int, run: RunRequest) -> None:
+        """``umbmark_target``: the last turn has settled, the search for the end fix starts."""
+
+    def run_finished(self, i: int, run: RunRequest, status: int) -> None:
         """The run ended (``status`` 0 ok, 1 aborted)."""
 
 
-class Firmware(HostLink, Procedures):
+class Firmware(HostLink, Procedures, Transitions):
     """The firmware of ``n`` robots.
 
     Parameters
@@ -308,6 +317,7 @@ class Firmware(HostLink, Procedures):
         self.xlow = np.zeros((n, 5), dtype=bool)
         self.xfresh = np.ones(n, dtype=bool)
         self.slow_from = np.full(n, np.inf)
+        self.travel_max = np.full(n, np.inf)  # turn_around: size_mm while it seeks the line's end
         self.readings = z((n, 5))
         self.t_ms = zi(n, dtype=np.int64)
         self.commands = z((2, n))
@@ -345,7 +355,7 @@ class Firmware(HostLink, Procedures):
             self.leg_dy, self.leg_len, self.h_target, self.turn_sign, self.speed,
             self.half_wheelbase, self.v_sp, self.u_sp, self.integ, self.e_prev, self.settle_cnt,
             self.deadline_ms, self.telem_next, self.uses_ticks, self._low, self._fresh,
-            self._inner_y, self.xing_on, self.xlow, self.xfresh, self.slow_from,
+            self._inner_y, self.xing_on, self.xlow, self.xfresh, self.slow_from, self.travel_max,
         )  # fmt: skip
 
     def _kernel_consts(self) -> tuple:
@@ -421,7 +431,9 @@ class Firmware(HostLink, Procedures):
         if self.t_ms[i] >= self.deadline_ms[i]:
             self._abort(i, sp.AbortReason.TIMEOUT)
         elif bits & EV_LINE_LOST:
-            self._abort(i, sp.AbortReason.LINE_LOST)
+            self._on_line_lost(i)
+        elif bits & EV_TRAVEL:
+            self._on_travel_limit(i)
         elif bits & EV_LEG_DONE and self.check[i] == CHECK_LEG:  # (a complete fix stopped it)
             self._on_leg_done(i)
         elif bits & EV_TURN_DONE:

@@ -9,12 +9,13 @@ A mixin of :class:`odocal.simswarm.firmware.Firmware`; every method acts on one 
   :mod:`odocal.schemas.params` (``Error(params_out_of_bounds)``), refused while not idle
   (``Error(bad_state)``), else written to EEPROM (only changed bytes), applied at once and
   answered with ``Params`` read back from EEPROM.
-* ``Run`` → ``Reject(busy)`` unless idle — but a retransmission (the ``run_id`` of the run in
-  progress) is answered with ``Accept`` again and the run goes on — ``Reject(bad_argument)``
-  for ``laps != 1`` on the circuit or the strip and for ``umbmark_target`` with a side shorter
-  than :data:`~odocal.schemas.serial_protocol.TARGET_MIN_SIDE_MM` (the target would not lie
-  within leg 1), else ``Accept`` then ``Event(run_start)``
-  (or ``Event(waiting_button)`` until button A).
+* ``Run`` and ``Move`` → ``Reject(busy)`` unless idle — but a retransmission (the ``run_id`` of
+  the run in progress) is answered with ``Accept`` again and the run goes on —
+  ``Reject(bad_argument)`` for ``laps != 1`` on the circuit or the strip, for
+  ``umbmark_target`` with a side shorter than
+  :data:`~odocal.schemas.serial_protocol.TARGET_MIN_SIDE_MM` (the target would not lie within
+  leg 1) and for a ``Run`` with procedure 5 (a move comes as a ``Move``), else ``Accept`` then
+  ``Event(run_start)`` (or ``Event(waiting_button)`` until button A).
 * ``Stop`` → ``Ack`` (and the run in progress aborts); ``SetId`` → stored, ``Ack``.
 * A robot→host message sent to the robot → ``Error(unknown_type)``; an undecodable frame →
   ``Error(bad_frame)``; both with ``ref_seq`` 0 (the request cannot be trusted).
@@ -30,7 +31,7 @@ from numpy.typing import NDArray
 from odocal.schemas import params as P
 from odocal.schemas import serial_protocol as sp
 from odocal.simswarm.eeprom import EepromError
-from odocal.simswarm.procedures import IDLE, WAITING, RunContext
+from odocal.simswarm.procedures import IDLE, WAITING, RunContext, RunRequest
 
 FIRMWARE_VERSION = "sim-0.1.0"
 EDITION_CODE = {"standard": 0, "turtle": 1, "hyper": 2}
@@ -143,7 +144,7 @@ class HostLink:
             self.send(i, self._params_msg(i, seq))
         elif isinstance(msg, sp.ParamsSet):
             self._params_set(i, msg)
-        elif isinstance(msg, sp.Run):
+        elif isinstance(msg, sp.Run | sp.Move):
             self._run(i, msg)
         elif isinstance(msg, sp.Stop):
             self.send(i, sp.Ack(seq=self._next_seq(i), ref_seq=seq))
@@ -186,7 +187,7 @@ class HostLink:
         self._apply_params(i)
         self.send(i, self._params_msg(i, msg.seq))
 
-    def _run(self, i: int, run: sp.Run) -> None:
+    def _run(self, i: int, run: RunRequest) -> None:
         def reject(reason: int) -> None:
             self.send(i, sp.Reject(seq=self._next_seq(i), ref_seq=run.seq, reason=reason))
 
@@ -196,10 +197,7 @@ class HostLink:
                 self.send(i, sp.Accept(seq=self._next_seq(i), ref_seq=run.seq, run_id=run.run_id))
                 return None
             return reject(sp.RejectReason.BUSY)
-        squares = (sp.Procedure.UMBMARK, sp.Procedure.UMBMARK_TARGET)
-        if run.procedure not in squares and run.laps != 1:
-            return reject(sp.RejectReason.BAD_ARGUMENT)
-        if run.procedure == sp.Procedure.UMBMARK_TARGET and run.size_mm < sp.TARGET_MIN_SIDE_MM:
+        if isinstance(run, sp.Run) and not _run_arguments_ok(run):
             return reject(sp.RejectReason.BAD_ARGUMENT)
         self.send(i, sp.Accept(seq=self._next_seq(i), ref_seq=run.seq, run_id=run.run_id))
         t = int(self.t_ms[i])
@@ -216,6 +214,15 @@ class HostLink:
         if self.mode[i] == WAITING:
             self.t_ms[i] = (step - self.boot_step[i]) * self.config.control_period_ms
             self._start(i)
+
+
+def _run_arguments_ok(run: sp.Run) -> bool:
+    """Whether the robot can drive ``run`` (what the decoder's bounds leave to the firmware)."""
+    if run.procedure in (sp.Procedure.CIRCUIT, sp.Procedure.LINEAR):
+        return run.laps == 1
+    if run.procedure == sp.Procedure.UMBMARK_TARGET:
+        return run.size_mm >= sp.TARGET_MIN_SIDE_MM
+    return run.procedure != sp.Procedure.MOVE
 
 
 def _wire_to_mm(version: int, rl: int, rr: int, hl: int, c: int) -> dict[str, object]:

@@ -24,10 +24,21 @@ The fleet is composed of parts, each with its own module and a small public API:
   lighting (:class:`~odocal.simswarm.world.Placements`);
 * :attr:`Fleet.physics`, :attr:`Fleet.sensors`, :attr:`Fleet.firmware` — the robots.
 
-When a robot accepts a ``Run`` the operator puts it on the procedure's track at the start pose
-for the direction (with a placement error) and the run's lighting is drawn; if the run waits
-for button A the operator presses it later. After a successful UMBmark run the operator
-measures the end pose in the run frame (so a perfect run ends at (0, 0, 0°) both CW and CCW).
+When a robot accepts a ``Run`` (or a ``Move``) the operator puts it on the procedure's track at
+the start pose for the direction (with a placement error) and the run's lighting is drawn; if
+the run waits for button A the operator presses it later. After a successful UMBmark run the
+operator measures the end pose in the run frame (so a perfect run ends at (0, 0, 0°) both CW
+and CCW).
+
+**Hands-off mode** (``hands_off=True``, the hands-off campaign's station): every run is on the
+station (:data:`~odocal.simswarm.world.STATION`) and starts where the robot's last run left it;
+the operator places it (placement error, lighting, as above) only for a run with
+``start_on_button`` or a robot never placed, at the run's nominal start on the station
+(:func:`~odocal.simswarm.world.nominal_start`); run frames as
+:func:`~odocal.simswarm.world.hands_off_frame` says. After every completed ``umbmark_target``
+the operator reports the noise-free classic UMBmark error
+(:meth:`~odocal.simswarm.operator.SimOperator.report_truth`): the true pose when the last turn
+had settled (the search's start) in the frame of the true pose at the run's start.
 
 Random streams (:mod:`odocal.simswarm.streams`), all from the scenario seed: at load, the
 physics stream (encoder phases) and the operator's (print scales, the lighting before any run);
@@ -51,6 +62,7 @@ from odocal.simswarm import sensors as SN
 from odocal.simswarm.firmware import Firmware, FirmwareConfig, FirmwareHooks, geometry_from_scenario
 from odocal.simswarm.operator import SerialRunMeasurement, SimOperator
 from odocal.simswarm.physics import Physics, PhysicsConfig, physics_from_truths
+from odocal.simswarm.procedures import RunRequest, procedure_of
 from odocal.simswarm.serial_ports import FrameHook, SerialPorts
 from odocal.simswarm.streams import (
     GLITCH,
@@ -64,8 +76,10 @@ from odocal.simswarm.streams import (
 )
 from odocal.simswarm.truth import TruthRecorder
 from odocal.simswarm.world import (
+    STATION,
     TRACK_OF_PROCEDURE,
     Placements,
+    hands_off_frame,
     nominal_start,
     tracks_from_scenario,
 )
@@ -91,6 +105,8 @@ class Fleet(FirmwareHooks):
         How long after a UMBmark run ends the operator measures (the robot has stopped).
     record_event_truth
         Keep an :class:`~odocal.simswarm.truth.EventTruth` for every Event/Segment/Result.
+    hands_off
+        The hands-off station mode (module docstring).
     """
 
     def __init__(
@@ -102,8 +118,10 @@ class Fleet(FirmwareHooks):
         button_delay_s: float = 1.0,
         measure_delay_s: float = 1.0,
         record_event_truth: bool = False,
+        hands_off: bool = False,
     ) -> None:
         self.scenario = scenario
+        self.hands_off = hands_off
         self.truths = scenario.robots()
         self.ids = [t.id for t in self.truths]
         self.index = {rid: i for i, rid in enumerate(self.ids)}
@@ -112,6 +130,11 @@ class Fleet(FirmwareHooks):
         self.control_ms = m.control_period_ms
         self.step_index = 0
         self.run_ordinal = np.zeros(n, dtype=np.int64)
+        #: (n,) hands-off: the robot has been placed on the station (it stays where it drove)
+        self.placed = np.zeros(n, dtype=bool)
+        # hands-off umbmark_target: the true poses at the run's start and the search's start
+        self._truth_start: dict[int, np.ndarray] = {}
+        self._truth_search: dict[int, np.ndarray] = {}
         self.operator = SimOperator(
             scenario.noise,
             scenario.rng(OPERATOR_AT_LOAD),
@@ -215,33 +238,61 @@ class Fleet(FirmwareHooks):
         """Every end-pose measurement the operator took (:attr:`SimOperator.measurements`)."""
         return self.operator.measurements
 
-    def run_accepted(self, i: int, run: sp.Run) -> None:
+    def run_accepted(self, i: int, run: RunRequest) -> None:
         """Hook: the operator lets the robot's wheels stop, puts it on the procedure's track
-        (with placement error) and the run's lighting is drawn; the run's streams start."""
+        (with placement error) and the run's lighting is drawn; the run's streams start.
+        Hands-off, a robot already on the station stays where it is unless the run waits for
+        button A."""
         r, seed = int(self.run_ordinal[i]), self.scenario.seed
         self.run_ordinal[i] = r + 1
         ph, motion = self.physics, self.scenario.motion
         ph.spin_down(i, motion.physics_dt_ms / 1000.0, motion.substeps)
         self.firmware.read_encoders(i, ph.counts()[:, i])
-        k = TRACK_OF_PROCEDURE[sp.Procedure(run.procedure)]
-        nominal = nominal_start(self.tracks[k], run.direction)
-        pose, lighting = self.operator.prepare_run(
-            i, nominal, self.sensors, run_stream(seed, OPERATOR, i, r)
-        )
-        self.placements.put(i, k, nominal)
+        procedure = procedure_of(run)
+        direction = run.direction if isinstance(run, sp.Run) else sp.Direction.CCW
+        k = STATION if self.hands_off else TRACK_OF_PROCEDURE[sp.Procedure(procedure)]
+        nominal = nominal_start(self.tracks[k], procedure, direction)
+        place = not self.hands_off or bool(run.start_on_button) or not self.placed[i]
+        rng = run_stream(seed, OPERATOR, i, r)
+        if place:
+            pose, lighting = self.operator.prepare_run(i, nominal, self.sensors, rng)
+        else:
+            self.operator.keep_in_place(i, rng)
+        frame = hands_off_frame(procedure, nominal) if self.hands_off else nominal
+        self.placements.put(i, k, frame)
         self.truth.run_started(i, run.run_id)
-        ph.place(i, pose[0], pose[1], pose[2])
+        if place:
+            ph.place(i, pose[0], pose[1], pose[2])
+            self.placed[i] = True
         ph.start_run(i, run_stream(seed, SLIP, i, r), run_stream(seed, GLITCH, i, r))
         self.sensor_noise.start(i, run_stream(seed, SENSOR_NOISE, i, r))
-        self.placements.light(i, lighting)
+        if place:
+            self.placements.light(i, lighting)
         if run.start_on_button:
             self.operator.press_button_later(i, self.step_index)
 
-    def run_finished(self, i: int, run: sp.Run, status: int) -> None:
-        """Hook: after a completed UMBmark run the operator comes to measure the end pose."""
+    def run_started(self, i: int, run: RunRequest) -> None:
+        """Hook: hands-off, the true pose an ``umbmark_target`` starts from is kept."""
+        if self.hands_off and procedure_of(run) == sp.Procedure.UMBMARK_TARGET:
+            self._truth_start[i] = self.physics.pose()[i].copy()
+
+    def search_started(self, i: int, run: RunRequest) -> None:
+        """Hook: hands-off, the true pose where the square ended (the search's start) is kept."""
+        if self.hands_off:
+            self._truth_search[i] = self.physics.pose()[i].copy()
+
+    def run_finished(self, i: int, run: RunRequest, status: int) -> None:
+        """Hook: after a completed UMBmark run the operator comes to measure the end pose;
+        hands-off, a completed ``umbmark_target``'s true classic error is reported."""
         self.truth.run_ended(i)
-        if run.procedure == sp.Procedure.UMBMARK and status == sp.RunStatus.OK:
+        procedure = procedure_of(run)
+        start, end = self._truth_start.pop(i, None), self._truth_search.pop(i, None)
+        if status != sp.RunStatus.OK:
+            return
+        if procedure == sp.Procedure.UMBMARK:
             self.operator.measure_later(i, self.step_index, run)
+        elif procedure == sp.Procedure.UMBMARK_TARGET and start is not None and end is not None:
+            self.operator.report_truth(self.robot_id(i), run.run_id, start, end)
 
     def true_end_pose(self, robot: int | str) -> np.ndarray:
         """The robot's true pose in its current run frame (noise-free measurement)."""

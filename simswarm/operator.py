@@ -24,6 +24,13 @@ the robots' runs start, nor on when the measurement is taken:
 
 :meth:`SimOperator.prepare_run` does a run's placement and lighting and draws its ruler and
 gauge errors; :meth:`SimOperator.measure_later` keeps them with the pending measurement.
+
+On a hands-off station the operator places a robot only when asked to (a run waiting for button
+A, or a robot never placed); a run that finds the robot where its last run left it draws only
+the ruler and gauge errors (:meth:`SimOperator.keep_in_place`). For every completed
+``umbmark_target`` there the simulator reports the noise-free truth of the classic UMBmark error
+(:meth:`SimOperator.report_truth`, :func:`classic_error`): the coordinator scores its own
+line-target measurement against it.
 """
 
 from __future__ import annotations
@@ -59,6 +66,24 @@ class SerialRunMeasurement(msgspec.Struct, frozen=True, kw_only=True):
     y_mm: float
     theta_deg: float
     source: str = "simulator"
+    truth: bool = False  # the noise-free truth (hands-off ``umbmark_target``), not a measurement
+
+
+def wrap_deg(theta_rad: float) -> float:
+    """``theta_rad`` in degrees, wrapped to (−180, 180]."""
+    deg = math.degrees(math.remainder(theta_rad, 2 * math.pi))
+    return 180.0 if deg <= -180.0 else deg
+
+
+def classic_error(start: ArrayLike, end: ArrayLike) -> tuple[float, float, float]:
+    r"""The classic UMBmark error: the pose ``end`` in the frame of the pose ``start`` (both
+    (x, y, θ) in one frame): :math:`x` along the start heading, :math:`y` to its left (mm),
+    :math:`	heta` the heading change in degrees CCW, wrapped to (−180, 180]."""
+    x0, y0, th0 = (float(v) for v in np.asarray(start, float))
+    x1, y1, th1 = (float(v) for v in np.asarray(end, float))
+    c, s = math.cos(th0), math.sin(th0)
+    dx, dy = x1 - x0, y1 - y0
+    return c * dx + s * dy, -s * dx + c * dy, wrap_deg(th1 - th0)
 
 
 def perturb_pose(
@@ -148,6 +173,25 @@ class SimOperator:
         lighting = sensors.draw_lighting(rng, 1)
         self._ruler[i] = rng.standard_normal(3)
         return pose, lighting
+
+    def keep_in_place(self, i: int, rng: np.random.Generator) -> None:
+        """Robot ``i``'s run is accepted where it stands (hands-off): only the errors of the
+        ruler and gauge that may measure its end are drawn from ``rng`` (3)."""
+        self._ruler[i] = rng.standard_normal(3)
+
+    def report_truth(
+        self, robot_id: str, run_id: int, start: ArrayLike, end: ArrayLike
+    ) -> SerialRunMeasurement:
+        """The noise-free :func:`classic_error` of ``end`` against ``start`` (true poses),
+        reported as a measurement marked ``truth``."""
+        x, y, th = classic_error(start, end)
+        meas = SerialRunMeasurement(
+            robot_id=robot_id, run_id=run_id, x_mm=x, y_mm=y, theta_deg=th, truth=True
+        )
+        self.measurements.append(meas)
+        if self.on_measurement is not None:
+            self.on_measurement(meas)
+        return meas
 
     def _steps(self, seconds: float) -> int:
         return max(1, round(seconds * 1000 / self.control_ms))

@@ -43,6 +43,11 @@ The same square from the station's start S (:mod:`odocal.schemas.station`), with
 
 Each fix's edge detectors start fresh (the first sample sets the state without an edge), as the
 tick detector does at a run's start.
+
+Transitions (``turn_around``, ``move``)
+---------------------------------------
+:mod:`odocal.simswarm.transitions` (a sibling mixin): a run whose :attr:`RunContext.parts` is
+set is a transition, and its turns, legs and settling continue there.
 """
 
 from __future__ import annotations
@@ -66,11 +71,20 @@ NEVER = np.iinfo(np.int64).max
 MAX_LINE = 15  # the highest line index a Crossing carries
 
 
+#: What a robot runs: a ``Run``, or a ``Move`` (the ``move`` procedure).
+RunRequest = sp.Run | sp.Move
+
+
+def procedure_of(request: RunRequest) -> int:
+    """The :class:`~odocal.schemas.serial_protocol.Procedure` a run request asks for."""
+    return sp.Procedure.MOVE if isinstance(request, sp.Move) else request.procedure
+
+
 @dataclass
 class RunContext:
     """Per-robot bookkeeping of the run in progress (Python-level, touched only at events)."""
 
-    run: sp.Run
+    run: RunRequest
     accept_ms: int
     start_ms: int = -1
     crossings: list[tuple[int, int, int, float]] = field(default_factory=list)
@@ -81,6 +95,11 @@ class RunContext:
     fix: int = -1  # the pose fix recording (umbmark_target), -1 none
     searching: bool = False
     lines: list[int] = field(default_factory=lambda: [0] * 5)  # edges per sensor in the fix
+    parts: list[tuple[str, float]] | None = None  # a transition's parts still to do
+
+    @property
+    def procedure(self) -> int:
+        return procedure_of(self.run)
 
 
 def clamp_i32(v: float) -> int:
@@ -144,16 +163,19 @@ class Procedures:
         self.crossing_end[i] = -1.0
         self.reset_edges(i)  # the first sample sets the state without an edge
         v = max(run.speed_mm_s, 1)
-        if run.procedure in (sp.Procedure.UMBMARK, sp.Procedure.UMBMARK_TARGET):
+        procedure = ctx.procedure
+        if procedure in (sp.Procedure.TURN_AROUND, sp.Procedure.MOVE):
+            expect = self._start_transition(i)
+        elif procedure in (sp.Procedure.UMBMARK, sp.Procedure.UMBMARK_TARGET):
             expect = run.laps * (4 * run.size_mm / v + 4 * (math.pi / 2) * 42.7 / 40.0 + 8.0)
-            if run.procedure == sp.Procedure.UMBMARK_TARGET:  # the slow stretch, the search
+            if procedure == sp.Procedure.UMBMARK_TARGET:  # the slow stretch, the search
                 slow = run.size_mm - sp.TARGET_SLOW_FROM_MM
                 expect += (slow + sp.SEARCH_MAX_MM) / sp.TARGET_SPEED_MM_S + 2.0
             self.uses_ticks[i] = False
             self._leg(i, 0)
         else:
             # circuit: two straights and an arc of radius <= the straight
-            length = run.size_mm * (2 + math.pi) if run.procedure == 0 else run.size_mm
+            length = run.size_mm * (2 + math.pi) if procedure == 0 else run.size_mm
             expect = (length + 400.0) / v
             self.uses_ticks[i] = True
             self._set_phase(i, STEER_LINE, V_CRUISE, CHECK_NONE)
@@ -162,6 +184,8 @@ class Procedures:
         self.telem_next[i] = t + run.telemetry_period_ms if run.telemetry_period_ms else NEVER
         self._event(i, sp.EventKind.RUN_START)
         self.hooks.run_started(i, run)
+        if ctx.parts is not None:  # a move: its first part (a move of nothing: its Result)
+            self._next_part(i)
 
     def _idle(self, i: int) -> None:
         self._record_fix(i, -1)
@@ -172,6 +196,7 @@ class Procedures:
         self.telem_period[i] = 0
         self.telem_next[i] = NEVER
         self.uses_ticks[i] = False
+        self.travel_max[i] = math.inf
         self.deadline_ms[i] = NEVER
 
     def _result(self, i: int, status: int) -> None:
@@ -182,7 +207,7 @@ class Procedures:
             sp.Result(
                 seq=self._next_seq(i),
                 run_id=ctx.run.run_id,
-                procedure=ctx.run.procedure,
+                procedure=ctx.procedure,
                 status=status,
                 n_segments=ctx.n_segments,
                 x_um=clamp_i32(self.ox[i] * 1000),
@@ -226,7 +251,7 @@ class Procedures:
         self.leg_len[i] = side
         self.h_target[i] = sgn * (math.pi / 2) * k
         self._set_phase(i, STEER_HEADING, V_LEG, CHECK_LEG)
-        if ctx.run.procedure == sp.Procedure.UMBMARK_TARGET and k == 0:
+        if ctx.procedure == sp.Procedure.UMBMARK_TARGET and k == 0:
             self._record_fix(i, sp.Fix.START, sp.TARGET_SLOW_FROM_MM)
 
     def _settle(self, i: int, then: str, steer: int) -> None:
@@ -247,17 +272,23 @@ class Procedures:
         if ctx.searching:
             self._abort(i, sp.AbortReason.TARGET_NOT_FOUND)
             return
+        if ctx.parts is not None:
+            self._after_transition_leg(i)
+            return
         self._record_fix(i, -1)
         self._settle(i, "turn", STEER_HEADING)
 
     def _on_turn_done(self, i: int) -> None:
         ctx = self.ctx[i]
         assert ctx is not None
+        if ctx.parts is not None:
+            self._after_transition_turn(i)
+            return
         last = 4 * ctx.run.laps - 1
         if ctx.leg < last:
             self._settle(i, "leg", STEER_NONE)
         else:
-            target = ctx.run.procedure == sp.Procedure.UMBMARK_TARGET
+            target = ctx.procedure == sp.Procedure.UMBMARK_TARGET
             self._settle(i, "search" if target else "finish", STEER_NONE)
 
     def _on_settled(self, i: int) -> None:
@@ -273,6 +304,8 @@ class Procedures:
             self._leg(i, ctx.leg + 1)
         elif then == "search":
             self._search(i)
+        elif then == "part":
+            self._next_part(i)
 
     # ------------------------------------------------------------- the pose target's fixes
     def _record_fix(self, i: int, fix: int, slow_from: float = math.inf) -> None:
@@ -293,6 +326,7 @@ class Procedures:
         ctx = self.ctx[i]
         assert ctx is not None
         ctx.searching = True
+        self.hooks.search_started(i, ctx.run)
         self.leg_x0[i], self.leg_y0[i] = self.ox[i], self.oy[i]
         self.leg_dx[i], self.leg_dy[i] = 1.0, 0.0  # the start heading: the odometry's +x
         self.leg_len[i] = float(sp.SEARCH_MAX_MM)
@@ -333,7 +367,7 @@ class Procedures:
         cl, cr = self._counts(i)
         ctx.crossings.append((cl, cr, int(self.t_ms[i]), float(self.travel[i])))
         k = len(ctx.crossings) - 1
-        n_sections = 3 if ctx.run.procedure == sp.Procedure.CIRCUIT else 1
+        n_sections = 3 if ctx.procedure == sp.Procedure.CIRCUIT else 1
         if k >= 1:
             pl, pr, pt, _ = ctx.crossings[k - 1]
             kind = sp.SegmentKind.TURN if (n_sections == 3 and k == 2) else sp.SegmentKind.STRAIGHT
@@ -352,7 +386,7 @@ class Procedures:
             ctx.n_segments += 1
             self._event(i, sp.EventKind.SEGMENT_END, k - 1)
         if k == n_sections:
-            if ctx.run.procedure == sp.Procedure.LINEAR:
+            if ctx.procedure == sp.Procedure.LINEAR:
                 c0l, c0r, _, _ = ctx.crossings[0]
                 # D = pi (R_l de_l + R_r de_r) / C: the odometric forward distance
                 d_mm = (

@@ -38,6 +38,10 @@ URL query parameters
     ``/dev/ttyACM0`` does) and ``open()`` fails; the robot keeps running on its battery and
     what it sends meanwhile is lost. The port's ``unplug()`` / ``replug()``
     (:class:`odocal.simswarm.protocol_sim.Serial`) do the same on demand.
+``hands_off``
+    ``1``: the fleet's hands-off station mode (:class:`~odocal.simswarm.fleet.Fleet`: every run
+    on the station, a robot placed only for a run with ``start_on_button`` or when never
+    placed). Default ``0``.
 ``fault_seed``
     Seed of the fault generator (default: the scenario seed); each robot draws from its own
     stream ``SeedSequence(fault_seed, spawn_key=(4, index))``.
@@ -58,7 +62,7 @@ from odocal.simswarm.scenario_files import example_scenarios
 
 FAULT_STREAM = 4
 _PARAMS = {"scenario", "seed", "clock", "speed", "loss", "flip", "unplug_at", "replug_at"}
-_PARAMS |= {"fault_seed", "quantum_ms"}
+_PARAMS |= {"fault_seed", "quantum_ms", "hands_off"}
 
 
 def corrupt(data: bytes, rng: np.random.Generator, loss: float, flip: float) -> bytes:
@@ -115,6 +119,7 @@ class SimUrl(msgspec.Struct, frozen=True, kw_only=True):
     replug_at: float | None = None
     fault_seed: int | None = None
     quantum_ms: int | None = None
+    hands_off: bool = False
 
     @classmethod
     def parse(cls, url: str) -> SimUrl:

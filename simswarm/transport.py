@@ -3,7 +3,7 @@ r"""The simulated fleets behind ``sim://`` serial ports, their clocks and their 
 ``serial.serial_for_url("sim://<robot-id>?scenario=PATH&...")`` opens the USB serial port of
 one simulated robot (:mod:`odocal.simswarm.protocol_sim`, found by pyserial once
 ``odocal.simswarm`` is in ``serial.protocol_handler_packages``: :func:`register`, run on import).
-Every port opened with the same scenario, seed, clock and speed shares one :class:`FleetHost`
+Every port opened with the same scenario, seed, clock, speed and mode shares one :class:`FleetHost`
 (one :class:`~odocal.simswarm.fleet.Fleet` stepping all of the scenario's robots together) and
 does its I/O through the host's methods, on the :class:`UsbLink` :meth:`FleetHost.attach` gave
 it. URL query parameters, clocks and faults: :mod:`odocal.simswarm.sim_url`.
@@ -56,8 +56,7 @@ class UsbLink:
         self.plugged = True
         self.unplug_at: float | None = None
         self.replug_at: float | None = None
-        self.loss = 0.0
-        self.flip = 0.0
+        self.loss = self.flip = 0.0
         # virtual clock: the reader blocks on its own condition (the host's lock): an advance
         # wakes only the readers it satisfies
         self.wake = threading.Condition(lock)
@@ -80,6 +79,8 @@ class FleetHost:
         Seed of the per-robot fault streams (default the scenario seed).
     quantum_ms
         Time quantum of the virtual clock (default one control period; ``sim_url``).
+    hands_off
+        The fleet's hands-off station mode (:class:`~odocal.simswarm.fleet.Fleet`).
 
     Notes
     -----
@@ -97,10 +98,11 @@ class FleetHost:
         speed: float | None = None,
         fault_seed: int | None = None,
         quantum_ms: int | None = None,
+        hands_off: bool = False,
     ) -> None:
         if clock not in ("realtime", "virtual"):
             raise SerialException(f"sim://: clock must be realtime or virtual, got {clock!r}")
-        self.fleet = Fleet(scenario)
+        self.fleet = Fleet(scenario, hands_off=hands_off)
         self.clock = clock
         self.speed = default_speed(scenario) if speed is None else speed
         control_ms = self.fleet.control_ms
@@ -150,10 +152,8 @@ class FleetHost:
             self._open += 1
             link.polled = False
             link.loss, link.flip = url.loss, url.flip
-            if url.unplug_at is not None:
-                link.unplug_at = url.unplug_at
-            if url.replug_at is not None:
-                link.replug_at = url.replug_at
+            link.unplug_at = link.unplug_at if url.unplug_at is None else url.unplug_at
+            link.replug_at = link.replug_at if url.replug_at is None else url.replug_at
             link.to_host.clear()
             self.fleet.connect(link.index, True)
             self.fleet.read(link.index)  # what it sent before the port opened is gone
@@ -474,14 +474,15 @@ def host_for(url: str | SimUrl) -> FleetHost:
     the fleet behind a port with ``host_for(url).fleet``."""
     u = SimUrl.parse(url) if isinstance(url, str) else url
     path = resolve_scenario(u.scenario)
-    key = (str(path), u.seed, u.clock, u.speed, u.fault_seed, u.quantum_ms)
+    key = (str(path), u.seed, u.clock, u.speed, u.fault_seed, u.quantum_ms, u.hands_off)
     with _HOSTS_LOCK:
         host = _HOSTS.get(key)
         if host is None:
             scn = S.load_scenario(path)
             if u.seed is not None:
                 scn = msgspec.structs.replace(scn, seed=u.seed)
-            host = _HOSTS[key] = FleetHost(scn, u.clock, u.speed, u.fault_seed, u.quantum_ms)
+            host = FleetHost(scn, u.clock, u.speed, u.fault_seed, u.quantum_ms, u.hands_off)
+            _HOSTS[key] = host
         return host
 
 

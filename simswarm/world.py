@@ -5,7 +5,12 @@ Each robot lives in its own copy of the world (robots never collide); one print 
 pose is in the frame of the track it was put on; its **run frame** has its origin at the nominal
 start pose of the run's direction, x along the nominal start heading. On the station
 (``umbmark_target``) the start is S, heading towards the pose target, so the run frame is the
-target frame of :mod:`odocal.schemas.station`.
+target frame of :mod:`odocal.schemas.station`; the transitions (``turn_around``, ``move``) start
+where a person places a robot on the station (:meth:`~odocal.schemas.station.Station.start_pose`).
+
+In **hands-off** mode every run is on the station (:data:`STATION`) and the run frame is the
+station's own frame, but for ``umbmark_target`` (the target frame) and the blind ``umbmark`` and
+``linear`` runs (their nominal start, where the operator would put and measure them).
 """
 
 from __future__ import annotations
@@ -27,7 +32,11 @@ TRACK_OF_PROCEDURE = {
     sp.Procedure.LINEAR: 1,
     sp.Procedure.UMBMARK: 2,
     sp.Procedure.UMBMARK_TARGET: 3,
+    sp.Procedure.TURN_AROUND: 3,
+    sp.Procedure.MOVE: 3,
 }
+#: The station's index among the fleet's tracks.
+STATION = 3
 #: A track of the world: a printed track or the station.
 WorldTrack = T.Track | Station
 
@@ -61,12 +70,25 @@ def tracks_from_scenario(
     ]
 
 
-def nominal_start(track: WorldTrack, direction: int) -> FloatArray:
-    """The nominal start pose (track frame) of a run in ``direction`` on ``track``: the
-    track's start for the direction, or S on the station (whichever the direction)."""
-    if isinstance(track, Station):
+def nominal_start(track: WorldTrack, procedure: int, direction: int) -> FloatArray:
+    """The nominal start pose (track frame) of a run of ``procedure`` in ``direction`` on
+    ``track``: the track's start for the direction; on the station S for ``umbmark_target``,
+    the circuit's start for the direction for a circuit, else where a person places a robot
+    (the circuit's ccw start, on the approach line)."""
+    if not isinstance(track, Station):
+        return np.asarray(track.start_pose(T.direction_of(direction)), float)
+    if procedure == sp.Procedure.UMBMARK_TARGET:
         return track.umbmark_start()
-    return np.asarray(track.start_pose(T.direction_of(direction)), float)
+    if procedure == sp.Procedure.CIRCUIT:
+        return np.asarray(track.circuit.start_pose(T.direction_of(direction)), float)
+    return np.asarray(track.start_pose(), float)
+
+
+def hands_off_frame(procedure: int, nominal: ArrayLike) -> FloatArray:
+    """The run frame's origin (station frame) of a hands-off run whose nominal start is
+    ``nominal``: the station's origin but for ``umbmark_target``, ``umbmark`` and ``linear``."""
+    own = (sp.Procedure.UMBMARK_TARGET, sp.Procedure.UMBMARK, sp.Procedure.LINEAR)
+    return np.asarray(nominal, float) if procedure in own else np.zeros(3)
 
 
 class Placements:
@@ -82,7 +104,8 @@ class Placements:
     track_index
         (n,) index of each robot's track, -1 for none (blank floor).
     start_pose
-        (n, 3) nominal start pose of each robot's current run (track frame).
+        (n, 3) the origin of each robot's current run frame (track frame): the run's nominal
+        start pose, or in hands-off mode :func:`hands_off_frame`.
     lighting
         The robots' :class:`~odocal.simswarm.sensors.Lighting`.
     track_arg
@@ -97,7 +120,8 @@ class Placements:
         self.track_arg: int | np.ndarray = -1
 
     def put(self, i: int, track: int, nominal: ArrayLike) -> None:
-        """Robot ``i`` starts a run on track ``track`` from the ``nominal`` start pose."""
+        """Robot ``i`` starts a run on track ``track`` whose run frame has its origin at
+        ``nominal`` (track frame)."""
         self.track_index[i] = track
         ti = self.track_index
         self.track_arg = int(ti[0]) if (ti == ti[0]).all() else ti

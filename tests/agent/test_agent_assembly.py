@@ -134,6 +134,53 @@ def test_umbmark_target_search_that_finds_nothing_is_aborted_target_not_found() 
     assert A.PROCEDURE_CODE["umbmark_target"] == sp.Procedure.UMBMARK_TARGET
 
 
+def test_a_move_command_becomes_a_serial_move_with_its_turns_in_centidegrees() -> None:
+    cmd = B.RunCmd(run_id="m1", procedure="move", turn_deg=-12.344, distance_mm=250,
+                   final_turn_deg=179.996, speed_mm_s=40, telemetry_period_ms=0,
+                   start_on_button=True)  # fmt: skip
+    assert A.run_request(cmd, 5, 77) == sp.Move(
+        seq=5, run_id=77, turn_cdeg=-1234, distance_mm=250, final_turn_cdeg=18000,
+        speed_mm_s=40, telemetry_period_ms=0, start_on_button=1,
+    )  # fmt: skip
+    turn = B.RunCmd(run_id="t1", procedure="turn_around", direction="cw", size_mm=600)
+    assert A.run_request(turn, 6, 78) == sp.Run(
+        seq=6, run_id=78, procedure=sp.Procedure.TURN_AROUND, direction=sp.Direction.CW,
+        size_mm=600,
+    )  # fmt: skip
+    for msg in (A.run_request(cmd, 5, 77), A.run_request(turn, 6, 78)):
+        assert sp.FrameDecoder().feed(sp.encode(msg)) == [msg]
+
+
+@pytest.mark.parametrize(("procedure", "code"), [("turn_around", 4), ("move", 5)])
+def test_a_transition_result_is_its_final_odometry_pose(procedure: str, code: int) -> None:
+    run = _run(procedure)
+    run.on_event(_ev(K.RUN_START, 1000, 10, 20), 101.0)
+    run.on_result(sp.Result(seq=0, run_id=77, procedure=code, status=0, n_segments=0,
+                            x_um=246873, y_um=-1502, theta_urad=3143012), 103.0)  # fmt: skip
+    run.on_event(_ev(K.RUN_END, 9000, 900, 2100), 103.1)
+    res = run.finish(104.0)
+    assert B.decode(B.encode(res)) == res
+    assert (res.status, res.procedure, res.segments, res.ticks, res.crossings) == (
+        "completed", procedure, [], [], []
+    )  # fmt: skip
+    assert (res.x_mm, res.y_mm, res.theta_rad) == (246.873, -1.502, pytest.approx(3.143012))
+    assert (res.n_segments_reported, res.counts_end_right) == (0, 2100)
+    assert A.PROCEDURE[code] == procedure
+
+
+def test_a_turn_around_without_a_line_end_is_aborted_line_end_not_found() -> None:
+    run = _run("turn_around")
+    run.on_event(_ev(K.RUN_START, 1000, 0, 0), 101.0)
+    run.on_result(sp.Result(seq=0, run_id=77, procedure=4, status=1, n_segments=0,
+                            x_um=600100, y_um=0, theta_urad=0), 103.0)  # fmt: skip
+    run.on_event(_ev(K.RUN_ABORT, 9000, 2140, 2150, arg=sp.AbortReason.LINE_END_NOT_FOUND),
+                 103.1)  # fmt: skip
+    res = run.finish(104.0)
+    assert (res.status, res.abort_reason, res.x_mm) == ("aborted", "line_end_not_found", 600.1)
+    ev = A.event_to_bus(_ev(K.RUN_ABORT, 9000, 2140, 2150, arg=6), "A", "r1", 3, 1.0)
+    assert ev.abort_reason == "line_end_not_found"
+
+
 def test_event_to_bus_names_every_field() -> None:
     tick = A.event_to_bus(_ev(K.TICK, 5, 1, 2, arg=2), "A", "r1", 9, 1.0)
     assert (tick.kind, tick.tick_mask, tick.segment_index, tick.event_seq) == ("tick", 2, -1, 9)
