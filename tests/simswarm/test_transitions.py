@@ -10,12 +10,21 @@ circuit's: straight 1 on y = 0 (its line continues to S at x = −300), straight
 from __future__ import annotations
 
 import math
+import queue
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+from tests_support import wait_for
 
+from odocal.agent import busclient as BC
+from odocal.agent import zsession as Z
+from odocal.schemas import bus as B
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
+from odocal.simswarm import transport
+from odocal.simswarm.busfleet import BusFleet
 from odocal.simswarm.fleet import Fleet
 from odocal.simswarm.operator import classic_error
 from odocal.simswarm.world import STATION
@@ -325,3 +334,98 @@ def test_classic_error_is_the_end_in_the_start_frame() -> None:
     )
     assert classic_error((0, 0, 0), (0, 0, -math.pi))[2] == 180.0
     assert classic_error((0, 0, 0), (0, 0, 3 * math.pi / 2))[2] == pytest.approx(-90.0)
+
+
+# --- on the bus ---------------------------------------------------------------------------------
+CHAIN = [
+    B.RunCmd(run_id="h1", procedure="move", turn_deg=180.0, start_on_button=True,
+             telemetry_period_ms=0),
+    B.RunCmd(run_id="h2", procedure="turn_around", size_mm=600, telemetry_period_ms=0),
+    B.RunCmd(run_id="h3", procedure="umbmark_target", start_on_button=True,
+             telemetry_period_ms=0),
+]  # fmt: skip
+
+
+def _check_bus_chain(res: list, truth: B.Measurement, tracks: set[str]) -> None:
+    """The RunResults of :data:`CHAIN` (a move of half a turn on the spot where the robot is
+    placed, a turn_around to S and back, umbmark_target from S) and the truth of the last."""
+    move, turn, target = res
+    assert [r.status for r in res] == ["completed"] * 3, [(r.abort_reason, r.detail) for r in res]
+    assert (move.procedure, turn.procedure) == ("move", "turn_around")
+    for r in (move, turn):
+        assert (r.segments, r.ticks, r.crossings, r.n_segments_reported) == ([], [], [], 0)
+    assert move.theta_rad == pytest.approx(math.pi, abs=0.01) and abs(move.x_mm) < 0.5
+    assert turn.x_mm == pytest.approx(160, abs=15)  # from x = -150 heading -x past S at -300
+    assert turn.theta_rad == pytest.approx(math.pi, abs=0.15)
+    assert len(target.crossings) == 30
+    assert (truth.run_id, truth.source, truth.sd_xy_mm, truth.sd_theta_deg) == (
+        "h3", "simulator", 0.0, 0.0
+    )  # fmt: skip
+    assert 0 < math.hypot(truth.x_mm, truth.y_mm) < 200
+    assert tracks == {"station"}
+
+
+def test_through_the_agent_on_the_bus_in_hands_off_mode() -> None:
+    """The real agent in front of a hands-off BusFleet: RunCmd move and turn_around give
+    completed RunResults; the umbmark_target's truth is published as a Measurement."""
+    hub = Z.open_session(Z.loopback_config())
+    bus = BC.BusClient(hub, "ho", name="transitions-test")
+    results, measures, alive = queue.Queue(), queue.Queue(), queue.Queue()
+    tracks: set[str] = set()
+    bus.subscribe("result", B.RunResult, results.put)
+    bus.subscribe("measure", B.Measurement, measures.put)
+    bus.subscribe("truth", B.TruthBatch, lambda t: tracks.add(t.track))
+    bus.watch_robots(lambda rid, up: alive.put(rid) if up else None)
+    session = Z.open_session(Z.loopback_config(listen=[], connect=Z.listen_locators(hub)))
+    bf = BusFleet(session, "default", fleet="ho", robots=["r01"], hands_off=True).start()
+    try:
+        assert bf.wait_ready(30) == ["r01"]
+        wait_for(alive, lambda rid: rid == "r01")
+        assert bf.host.fleet.hands_off
+        res = []
+        for cmd in CHAIN:
+            assert bus.run("r01", cmd, timeout=10).status == "accepted"
+            res.append(wait_for(results, lambda r, c=cmd: r.run_id == c.run_id, timeout=120))
+        truth = wait_for(measures, lambda m: m.note == "truth")
+    finally:
+        bf.close()
+        Z.close_session(session)
+        bus.close()
+        Z.close_session(hub)
+        transport.forget_hosts()
+    _check_bus_chain(res, truth, tracks)
+
+
+def test_odocal_sim_run_hands_off_serves_the_transitions() -> None:
+    """The whole ``odocal-sim run --hands-off`` path, in its own process, as a client sees it."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "odocal.simswarm.cli", "run", "default", "--hands-off",
+         "--fleet", "hocli", "--robots", "r02", "--listen", "tcp/127.0.0.1:0",
+         "--log-level", "warning"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    session = None
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("odocal-sim: listening on tcp/127.0.0.1:"), line
+        session = Z.open_session(Z.make_config(mode="client", connect=[line.split()[-1]]))
+        bus = BC.BusClient(session, "hocli", name="transitions-cli-test")
+        results, measures, alive = queue.Queue(), queue.Queue(), queue.Queue()
+        tracks: set[str] = set()
+        bus.subscribe("result", B.RunResult, results.put)
+        bus.subscribe("measure", B.Measurement, measures.put)
+        bus.subscribe("truth", B.TruthBatch, lambda t: tracks.add(t.track))
+        bus.watch_robots(lambda rid, up: alive.put(rid) if up else None)
+        wait_for(alive, lambda rid: rid == "r02")
+        res = []
+        for cmd in CHAIN:
+            assert bus.run("r02", cmd, timeout=10).status == "accepted"
+            res.append(wait_for(results, lambda r, c=cmd: r.run_id == c.run_id, timeout=120))
+        truth = wait_for(measures, lambda m: m.note == "truth")
+        bus.close()
+    finally:
+        if session is not None:
+            Z.close_session(session)
+        proc.terminate()
+        assert proc.wait(30) == 0
+    _check_bus_chain(res, truth, tracks)
