@@ -343,8 +343,9 @@ class Measurement(BusMessage, **_tag("Measurement", 1)):
     ``run_id``: the bus run id of the measured run. ``source``: ``simulator`` (ground truth
     plus ruler noise; a hands-off simulator also reports, for each completed
     ``umbmark_target``, the noise-free truth of its classic UMBmark error in the run's true
-    start frame, with ``sd_xy_mm`` = ``sd_theta_deg`` = 0 and ``note`` ``truth``) or ``operator``. ``sd_xy_mm``/``sd_theta_deg``: the measurement's standard
-    deviation per axis, if known.
+    start frame, with ``sd_xy_mm`` = ``sd_theta_deg`` = 0 and ``note`` ``truth``) or
+    ``operator``. ``sd_xy_mm``/``sd_theta_deg``: the measurement's standard deviation per
+    axis, if known.
     """
 
     robot_id: RunId

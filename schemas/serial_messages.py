@@ -17,9 +17,10 @@ Host → robot:
 3   ParamsSet   version, wheel_radius_left_um, wheel_radius_right_um, half_wheelbase_um,
                 counts_per_rev_milli (validated by the robot before storing)
 4   Run         run_id (uint32), procedure (:class:`Procedure` 0..4; 5 decodes but is refused
-                ``bad_argument``: a ``move`` comes as a ``Move``), direction (:class:`Direction`; ``turn_around``: which way it
-                turns), laps, speed_mm_s, size_mm (square side, strip or circuit straight
-                length; ``umbmark_target``: the square side, at least
+                ``bad_argument``: a ``move`` comes as a ``Move``), direction
+                (:class:`Direction`; ``turn_around``: which way it turns), laps, speed_mm_s,
+                size_mm (square side, strip or circuit straight length; ``umbmark_target``:
+                the square side, at least
                 :data:`TARGET_MIN_SIDE_MM`; ``turn_around``: the most line it follows),
                 telemetry_period_ms (0 = no telemetry), start_on_button (0 now, 1 wait for
                 button A)
