@@ -135,6 +135,26 @@ def test_the_calibration_chain_turns_around_onto_the_next_circuit() -> None:
                 np.testing.assert_allclose(start, end, atol=0.5)
 
 
+def test_a_move_from_the_end_of_a_cw_circuit_to_s_serves_the_pose_target() -> None:
+    """A cw circuit ends ~35 mm past T0 heading -x; a straight move of 335 mm puts the robot
+    near S facing the target, from where umbmark_target (not placed again) finds both fixes."""
+    fleet = _generated(3, seed=12)
+    station = fleet.tracks[STATION]
+    _send_all(fleet, lambda i: _run(10 + i, sp.Procedure.CIRCUIT, 1, start_on_button=1))
+    out = _send_all(fleet, lambda i: _move(20 + i, 0, 335, 0))
+    for i in range(fleet.n):
+        assert _result(out[i]).status == sp.RunStatus.OK
+        landed = classic_error(station.umbmark_start(), _truth(fleet, i, 20 + i, sp.Result))
+        assert abs(landed[0]) < 15 and abs(landed[1]) < 30 and abs(landed[2]) < 6, landed
+    out = _send_all(fleet, lambda i: _run(30 + i, sp.Procedure.UMBMARK_TARGET))
+    for i, msgs in out.items():
+        assert _result(msgs).status == sp.RunStatus.OK
+        assert [m.fix for m in msgs if isinstance(m, sp.Crossing)] == [0] * 15 + [1] * 15
+        np.testing.assert_allclose(_truth(fleet, i, 30 + i, sp.Event, sp.EventKind.RUN_START),
+                                   _truth(fleet, i, 20 + i, sp.Result), atol=0.5)  # fmt: skip
+    assert sorted(m.run_id for m in fleet.measurements if m.truth) == [30, 31, 32]
+
+
 def test_hands_off_places_a_robot_only_for_a_button_run() -> None:
     """Run 2 (no button) starts exactly where run 1's robot came to rest, in run 1's lighting;
     run 3 (button) is placed at the station's start, the lighting drawn again."""
@@ -396,13 +416,13 @@ def test_through_the_agent_on_the_bus_in_hands_off_mode() -> None:
     _check_bus_chain(res, truth, tracks)
 
 
-def test_odocal_sim_run_hands_off_serves_the_transitions() -> None:
+def test_odocal_sim_run_hands_off_serves_the_transitions(tmp_path) -> None:
     """The whole ``odocal-sim run --hands-off`` path, in its own process, as a client sees it."""
+    log = (tmp_path / "sim.log").open("w")
     proc = subprocess.Popen(
         [sys.executable, "-m", "odocal.simswarm.cli", "run", "default", "--hands-off",
-         "--fleet", "hocli", "--robots", "r02", "--listen", "tcp/127.0.0.1:0",
-         "--log-level", "warning"],
-        stdout=subprocess.PIPE, text=True,
+         "--fleet", "hocli", "--robots", "r02", "--listen", "tcp/127.0.0.1:0"],
+        stdout=subprocess.PIPE, stderr=log, text=True,
     )  # fmt: skip
     session = None
     try:
@@ -416,16 +436,22 @@ def test_odocal_sim_run_hands_off_serves_the_transitions() -> None:
         bus.subscribe("measure", B.Measurement, measures.put)
         bus.subscribe("truth", B.TruthBatch, lambda t: tracks.add(t.track))
         bus.watch_robots(lambda rid, up: alive.put(rid) if up else None)
-        wait_for(alive, lambda rid: rid == "r02")
+        wait_for(alive, lambda rid: rid == "r02", timeout=90)  # a loaded machine is slow
         res = []
         for cmd in CHAIN:
             assert bus.run("r02", cmd, timeout=10).status == "accepted"
             res.append(wait_for(results, lambda r, c=cmd: r.run_id == c.run_id, timeout=120))
-        truth = wait_for(measures, lambda m: m.note == "truth")
+        truth = wait_for(measures, lambda m: m.note == "truth", timeout=60)
         bus.close()
+    except AssertionError as exc:
+        raise AssertionError(
+            f"{exc}\n--- odocal-sim:\n{(tmp_path / 'sim.log').read_text()}"
+        ) from exc
     finally:
         if session is not None:
             Z.close_session(session)
         proc.terminate()
-        assert proc.wait(30) == 0
+        status = proc.wait(60)
+        log.close()
+    assert status == 0, (tmp_path / "sim.log").read_text()[-3000:]
     _check_bus_chain(res, truth, tracks)
