@@ -448,10 +448,18 @@ def test_odocal_sim_run_hands_off_serves_the_transitions(tmp_path) -> None:
             f"{exc}\n--- odocal-sim:\n{(tmp_path / 'sim.log').read_text()}"
         ) from exc
     finally:
-        if session is not None:
-            Z.close_session(session)
-        proc.terminate()
-        status = proc.wait(60)
-        log.close()
+        try:
+            if session is not None:
+                Z.close_session(session)
+        finally:  # the simulator goes whatever happened to the session
+            proc.terminate()
+            try:
+                status = proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
+                raise
+            finally:
+                log.close()
     assert status == 0, (tmp_path / "sim.log").read_text()[-3000:]
     _check_bus_chain(res, truth, tracks)
