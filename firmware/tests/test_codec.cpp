@@ -406,8 +406,11 @@ TEST(payload_rules_match_msgspec) {
   CHECK_EQ(decode_payload_bytes({0x94, 0x04, 0x01, 0x01, 0x00}, &m), FS_BAD_PAYLOAD);
   CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x00, 0x00, 0x00}, &m),
            FS_BAD_PAYLOAD);  // laps 0
-  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x04, 0x00, 0x01}, &m),
-           FS_BAD_PAYLOAD);  // procedure 4
+  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x06, 0x00, 0x01}, &m),
+           FS_BAD_PAYLOAD);  // procedure 6
+  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x05, 0x00, 0x01}, &m),
+           FS_OK);  // procedure 5 decodes (the robot refuses it: bad argument)
+  CHECK_EQ(m.v[RUN_PROCEDURE], PROC_MOVE);
   CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x03, 0x00, 0x01}, &m), FS_OK);
   CHECK_EQ(m.v[RUN_PROCEDURE], PROC_UMBMARK_TARGET);
   // a robot message with a 4-element sensors array is rejected

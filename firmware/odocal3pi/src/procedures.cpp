@@ -8,6 +8,7 @@ namespace odocal {
 namespace {
 
 const float HALF_PI_F = 1.57079632679490f;
+const float PI_F = 3.14159265358979f;
 const float DT = CONTROL_PERIOD_MS / 1000.0f;
 const float NO_SLOW = 1e9f;  // slow_from of a leg without a slow stretch
 
@@ -191,6 +192,7 @@ void Robot::handle(const Message& m) {
       params_set(m);
       break;
     case T_RUN:
+    case T_MOVE:
       run_request(m);
       break;
     case T_STOP: {
@@ -256,23 +258,35 @@ void Robot::run_request(const Message& m) {
     }
     return;
   }
-  // laps only for the squares; the pose target must lie within the first leg
-  const int32_t proc = m.v[RUN_PROCEDURE];
-  if ((proc < PROC_UMBMARK && m.v[RUN_LAPS] != 1) ||
-      (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM)) {
+  // A Move is a run of procedure 5 (a Run may not ask for it); laps only for the squares;
+  // the pose target must lie within the first leg.
+  const bool mv = m.type == T_MOVE;
+  const uint8_t proc = mv ? static_cast<uint8_t>(PROC_MOVE) : static_cast<uint8_t>(m.v[RUN_PROCEDURE]);
+  if (!mv && (proc == PROC_MOVE || ((proc & ~1u) != PROC_UMBMARK && m.v[RUN_LAPS] != 1) ||
+              (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM))) {
     send_reply(T_REJECT, m.seq, RJ_BAD_ARGUMENT);
     return;
   }
   send_reply(T_ACCEPT, m.seq, m.v[RUN_ID]);
   memset(&s_.run, 0, sizeof(s_.run));
   rc.run_id = m.u(RUN_ID);
-  rc.procedure = static_cast<uint8_t>(m.v[RUN_PROCEDURE]);
-  rc.direction = static_cast<uint8_t>(m.v[RUN_DIRECTION]);
-  rc.laps = static_cast<uint8_t>(m.v[RUN_LAPS]);
-  rc.speed_mm_s = static_cast<uint16_t>(m.v[RUN_SPEED]);
-  rc.size_mm = static_cast<uint16_t>(m.v[RUN_SIZE]);
-  rc.telemetry_period_ms = static_cast<uint16_t>(m.v[RUN_TELEMETRY_PERIOD]);
-  rc.start_on_button = static_cast<uint8_t>(m.v[RUN_START_ON_BUTTON]);
+  rc.procedure = proc;
+  rc.speed_mm_s = static_cast<uint16_t>(m.v[RUN_SPEED]);  // (MV_SPEED: the same field)
+  // a Move's telemetry period and button flag come one field earlier than a Run's
+  const uint8_t o = mv ? 1 : 0;
+  rc.telemetry_period_ms = static_cast<uint16_t>(m.v[RUN_TELEMETRY_PERIOD - o]);
+  rc.start_on_button = static_cast<uint8_t>(m.v[RUN_START_ON_BUTTON - o]);
+  if (mv) {
+    rc.laps = 1;  // (the timeout's lap)
+    rc.turn_cdeg = static_cast<int16_t>(m.v[MV_TURN]);
+    rc.size_mm = static_cast<uint16_t>(m.v[MV_DISTANCE]);
+    rc.final_cdeg = static_cast<int16_t>(m.v[MV_FINAL_TURN]);
+  } else {
+    rc.direction = static_cast<uint8_t>(m.v[RUN_DIRECTION]);
+    rc.laps = static_cast<uint8_t>(m.v[RUN_LAPS]);
+    rc.size_mm = static_cast<uint16_t>(m.v[RUN_SIZE]);
+    rc.final_cdeg = rc.direction == DIR_CCW ? 18000 : -18000;  // turn_around's half turn
+  }
   s_.display_dirty = true;
   if (rc.start_on_button) {
     s_.mode = ST_WAITING_BUTTON;
@@ -306,20 +320,21 @@ void Robot::start() {
   const uint32_t v = r.speed_mm_s > 1 ? r.speed_mm_s : 1;
   const uint32_t size = r.size_mm;
   uint32_t expect_ms;
-  if (r.procedure >= PROC_UMBMARK) {
+  if (r.procedure <= PROC_LINEAR || r.procedure == PROC_TURN_AROUND) {  // line following
+    const uint32_t length_um = r.procedure == PROC_CIRCUIT ? size * 51416u / 10u : size * 1000u;
+    expect_ms = (length_um + 400000u) / v;
+    s_.uses_ticks = r.procedure <= PROC_LINEAR;  // turn_around crosses ticks without events
+    s_.steer = STEER_LINE;
+    s_.vmode = V_CRUISE;
+    s_.check = CHECK_NONE;
+  } else {
+    // a move takes at most a lap's time (two half turns, one side, three stops)
     expect_ms = r.laps * (4000u * size / v + 6707u + 8000u);
     if (r.procedure == PROC_UMBMARK_TARGET) {  // the slow stretch of leg 1 and the search
       expect_ms += (size - 180u + 750u) * 1000u / 30u + 2000u;
     }
-    s_.uses_ticks = false;
-    leg(0);
-  } else {
-    const uint32_t length_um = r.procedure == PROC_CIRCUIT ? size * 51416u / 10u : size * 1000u;
-    expect_ms = (length_um + 400000u) / v;
-    s_.uses_ticks = true;
-    s_.steer = STEER_LINE;
-    s_.vmode = V_CRUISE;
-    s_.check = CHECK_NONE;
+    s_.h_target = 0.0f;  // a move's straight holds it (unless its first turn sets another)
+    if (r.procedure != PROC_MOVE) leg(0);
   }
   s_.deadline_ms = s_.t_ms + 3u * expect_ms + 10000u;
   s_.has_deadline = true;
@@ -327,6 +342,7 @@ void Robot::start() {
   s_.telem_next = s_.t_ms + s_.telem_period;
   s_.display_dirty = true;
   send_event(EV_RUN_START, 0);
+  if (r.procedure == PROC_MOVE) next_part();
 }
 
 void Robot::idle() {
@@ -407,6 +423,9 @@ void Robot::on_settled() {
     case THEN_SEARCH:
       search();
       break;
+    case THEN_PART:
+      next_part();
+      break;
     default:
       break;
   }
@@ -424,19 +443,47 @@ void Robot::record_fix(int8_t fix, float slow_from) {
   s_.slow_from = fix >= 0 ? slow_from : NO_SLOW;
 }
 
+// A straight leg of `len` mm from where the odometry says the robot is, along the unit vector
+// (dx, dy), holding the heading h_target; the trapezoid ends at its end (control()).
+void Robot::straight(float len, float dx, float dy) {
+  s_.leg_x0 = odo_.x();
+  s_.leg_y0 = odo_.y();
+  s_.leg_dx = dx;
+  s_.leg_dy = dy;
+  s_.leg_len = len;
+  s_.steer = STEER_HEADING;
+  s_.vmode = V_LEG;
+  s_.check = CHECK_LEG;
+}
+
 // The end fix: forward along the start heading (the odometry's +x) from where the odometry
 // says the robot is, at the target speed, for at most SEARCH_MAX_MM.
 void Robot::search() {
   s_.run.searching = true;
-  s_.leg_x0 = odo_.x();
-  s_.leg_y0 = odo_.y();
-  s_.leg_dx = 1.0f;
-  s_.leg_dy = 0.0f;
-  s_.leg_len = SEARCH_MAX_MM;
-  s_.steer = STEER_HEADING;
-  s_.vmode = V_LEG;
-  s_.check = CHECK_LEG;
+  straight(SEARCH_MAX_MM, 1.0f, 0.0f);
   record_fix(FIX_END, 0.0f);
+}
+
+// ------------------------------------------------------------------- move and turn_around
+// The next part of a move (leg 0 the first turn, 1 the straight, 2 the final turn; a zero part
+// is skipped), each ending in a settle that calls this again; after the last, the Result.
+// turn_around joins at part 2 once it has stopped past the line's end: half a turn from its
+// heading now, in the run's direction.
+void Robot::next_part() {
+  RunCtx& r = *opaque(&s_.run);
+  int16_t cdeg;
+  for (;;) {
+    const uint8_t k = r.leg++;
+    if (k == 1) {
+      if (!r.size_mm) continue;
+      const float h = s_.h_target;  // the first turn's (or the start) heading
+      return straight(static_cast<float>(r.size_mm), cosf(h), sinf(h));
+    }
+    if (k > 2) return finish();
+    cdeg = k ? r.final_cdeg : r.turn_cdeg;
+    if (cdeg) break;
+  }
+  turn_to(odo_.theta() + static_cast<float>(cdeg) * (PI_F / 18000.0f));
 }
 
 // Rising edges of the sensors in `mask` (bit j = DN(j+1)): one Crossing each, sent at once.
@@ -660,7 +707,6 @@ void Robot::control(const Inputs& in, Outputs* out) {
       if (tick[k]) s.tick_low[k] = false;
       if (r <= TICK_FALL) s.tick_low[k] = true;
     }
-    s.tick_fresh = false;
   }
   uint8_t xmask = 0;  // the pose fix: rising edges of all five sensors, the tick rule
   if (s.xing_on && s.leg_len - rem_leg >= s.slow_from) {
@@ -691,8 +737,25 @@ void Robot::control(const Inputs& in, Outputs* out) {
     s.lp.settle_cnt = still ? s.lp.settle_cnt + 1 : 0;
     settled = s.lp.settle_cnt >= SETTLE_STEPS;
   }
-  bool lost = false;
-  if (s.steer == STEER_LINE) lost = s.t_ms - s.last_seen_ms >= LINE_LOST_MS;
+  // Line following: the line lost for LINE_LOST_MS aborts (line_lost); for turn_around that is
+  // the line's end, and no line at the run's first sample, or still the line after size_mm of
+  // travel, aborts (line_lost, line_end_not_found).
+  uint8_t lost = 0;  // the abort reason
+  bool line_end = false;
+  if (s.steer == STEER_LINE) {
+    const bool gone = s.t_ms - s.last_seen_ms >= LINE_LOST_MS;
+    if (s.run.procedure == PROC_TURN_AROUND) {
+      line_end = gone;
+      if (s.tick_fresh && !seen) {
+        lost = AB_LINE_LOST;
+      } else if (seen && odo_.travel() > static_cast<float>(s.run.size_mm)) {
+        lost = AB_LINE_END_NOT_FOUND;
+      }
+    } else if (gone) {
+      lost = AB_LINE_LOST;
+    }
+  }
+  s.tick_fresh = false;
   if (in.battery_mv != BATTERY_UNKNOWN && in.battery_mv < BATTERY_MIN_MV) {
     if (s.lp.battery_low_ms < BATTERY_LOW_MS) s.lp.battery_low_ms += CONTROL_PERIOD_MS;
   } else {
@@ -709,7 +772,10 @@ void Robot::control(const Inputs& in, Outputs* out) {
   if (s.has_deadline && s.t_ms >= s.deadline_ms) {
     abort_run(AB_TIMEOUT);
   } else if (lost) {
-    abort_run(AB_LINE_LOST);
+    abort_run(lost);
+  } else if (line_end) {  // turn_around: stop, settle, then the turn (part 2)
+    s.run.leg = 2;
+    settle(THEN_PART, STEER_NONE);
   } else if (s.lp.battery_low_ms >= BATTERY_LOW_MS) {
     abort_run(AB_POWER);
   } else if (leg_done && s.check == CHECK_LEG) {  // (a complete end fix has stopped it)
@@ -717,12 +783,16 @@ void Robot::control(const Inputs& in, Outputs* out) {
       abort_run(AB_TARGET_NOT_FOUND);
     } else {
       record_fix(-1, NO_SLOW);
-      settle(THEN_TURN, STEER_HEADING);
+      settle(s.run.procedure == PROC_MOVE ? THEN_PART : THEN_TURN, STEER_HEADING);
     }
   } else if (turn_done) {
-    const bool last = s.run.leg >= 4 * s.run.laps - 1;
-    const uint8_t at_end = s.run.procedure == PROC_UMBMARK_TARGET ? THEN_SEARCH : THEN_FINISH;
-    settle(last ? at_end : static_cast<uint8_t>(THEN_LEG), STEER_NONE);
+    uint8_t then = THEN_PART;  // move, turn_around
+    if (s.run.procedure < PROC_TURN_AROUND) {
+      const bool last = s.run.leg >= 4 * s.run.laps - 1;
+      const uint8_t at_end = s.run.procedure == PROC_UMBMARK_TARGET ? THEN_SEARCH : THEN_FINISH;
+      then = last ? at_end : static_cast<uint8_t>(THEN_LEG);
+    }
+    settle(then, STEER_NONE);
   } else if (settled) {
     on_settled();
   }

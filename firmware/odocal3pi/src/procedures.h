@@ -1,4 +1,5 @@
-// The firmware core: protocol handling, parameter storage and the four procedures as state
+// The firmware core: protocol handling, parameter storage and the procedures (circuit, linear,
+// UMBmark, UMBmark from the pose target, turn_around, and the Move message) as state
 // machines, with no hardware dependency (the sketch's glue feeds it; host tests drive it).
 //
 // Behaviour mirrors simswarm/firmware.py (the simulator's model of this firmware) step for step:
@@ -77,7 +78,7 @@ class Robot {
   enum Steer { STEER_NONE, STEER_LINE, STEER_HEADING, STEER_TURN };
   enum VMode { V_STOP, V_CRUISE, V_LEG };
   enum Check { CHECK_NONE, CHECK_LEG, CHECK_TURN, CHECK_SETTLE };
-  enum Then { THEN_NONE, THEN_TURN, THEN_LEG, THEN_FINISH, THEN_SEARCH };
+  enum Then { THEN_NONE, THEN_TURN, THEN_LEG, THEN_FINISH, THEN_SEARCH, THEN_PART };
 
   struct RunCtx {
     uint32_t run_id;
@@ -92,6 +93,10 @@ class Robot {
     uint8_t fix;                   // the pose fix being recorded (umbmark_target)
     bool searching;                // the search after the square
     uint8_t lines[N_SENSORS];      // rising edges per sensor in the fix
+    // move and turn_around: `leg` counts the parts (0 the first turn, 1 the straight of
+    // size_mm, 2 the final turn; a zero part is skipped; turn_around joins at part 2 with half a
+    // turn in its direction); each turn is by its angle from the heading it starts at
+    int16_t turn_cdeg, final_cdeg;
   };
 
   // Everything below is plain data, zeroed at construction (then a few defaults set).
@@ -150,6 +155,8 @@ class Robot {
   void on_settled();
   void record_fix(int8_t fix, float slow_from);
   void search();
+  void straight(float len, float dx, float dy);
+  void next_part();
   void on_crossings(uint8_t mask);
   void button(bool pressed, uint32_t t);
   float sign_dir() const { return s_.run.direction == DIR_CCW ? 1.0f : -1.0f; }

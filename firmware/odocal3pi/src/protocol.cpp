@@ -42,7 +42,6 @@ enum Kind {
   K_0_1,
   K_0_2,
   K_0_5,
-  K_0_3,
   K_0_4,
   K_0_15,
   K_LAPS,
@@ -50,6 +49,8 @@ enum Kind {
   K_SIZE,
   K_TPERIOD,
   K_VERSION,
+  K_CDEG,  // a Move's turns: -18000..18000 centidegrees
+  K_DIST,  // a Move's straight: 0..5000 mm
   K_N_INT_KINDS,
   K_ID = K_N_INT_KINDS,  // robot id: 1..8 of [A-Za-z0-9_-]
   K_VTEXT,               // firmware version: <= 12 characters of UTF-8
@@ -57,10 +58,10 @@ enum Kind {
 };
 
 const int32_t kLo[K_N_INT_KINDS] OC_PROGMEM = {
-    0, 0, 0, -2147483647L - 1, 0, 0, 0, 0, 0, 0, 1, 10, 100, 0, 0};
+    0, 0, 0, -2147483647L - 1, 0, 0, 0, 0, 0, 1, 10, 100, 0, 0, -18000, 0};
 const uint32_t kHi[K_N_INT_KINDS] OC_PROGMEM = {
-    255, 65535, 4294967295UL, 2147483647UL, 1, 2, 5, 3, 4, 15, 10, 1000, 5000, 60000,
-    2147483647UL};
+    255, 65535, 4294967295UL, 2147483647UL, 1, 2, 5, 4, 15, 10, 1000, 5000, 60000,
+    2147483647UL, 18000, 5000};
 
 const uint8_t MAX_FIELDS = 10;
 
@@ -75,9 +76,10 @@ const Schema kSchemas[] OC_PROGMEM = {
     {T_HELLO_REQ, 1, 0, {K_U8}},
     {T_PARAMS_GET, 0, 0, {0}},
     {T_PARAMS_SET, 5, 5, {K_VERSION, K_I32, K_I32, K_I32, K_I32}},
-    {T_RUN, 8, 3, {K_U32, K_0_3, K_0_1, K_LAPS, K_SPEED, K_SIZE, K_TPERIOD, K_0_1}},
+    {T_RUN, 8, 3, {K_U32, K_0_5, K_0_1, K_LAPS, K_SPEED, K_SIZE, K_TPERIOD, K_0_1}},
     {T_STOP, 0, 0, {0}},
     {T_SET_ID, 1, 1, {K_ID}},
+    {T_MOVE, 7, 4, {K_U32, K_CDEG, K_DIST, K_CDEG, K_SPEED, K_TPERIOD, K_0_1}},
     {T_HELLO,
      10,
      10,
@@ -88,7 +90,7 @@ const Schema kSchemas[] OC_PROGMEM = {
     {T_TELEMETRY, 7, 7, {K_U32, K_I32, K_I32, K_I32, K_I32, K_I32, K_SENSORS}},
     {T_EVENT, 6, 5, {K_U32, K_0_5, K_U32, K_I32, K_I32, K_I32}},
     {T_SEGMENT, 6, 6, {K_U32, K_U8, K_0_1, K_I32, K_I32, K_U32}},
-    {T_RESULT, 8, 7, {K_U32, K_0_3, K_0_1, K_U8, K_I32, K_I32, K_I32, K_I32}},
+    {T_RESULT, 8, 7, {K_U32, K_0_5, K_0_1, K_U8, K_I32, K_I32, K_I32, K_I32}},
     {T_ERROR, 2, 2, {K_U16, K_U8}},
     {T_ACK, 1, 1, {K_U16}},
     {T_CROSSING, 6, 6, {K_U32, K_0_1, K_0_15, K_0_4, K_I32, K_I32}},
@@ -104,6 +106,8 @@ int32_t field_default(uint8_t type, uint8_t field) {
       static const int16_t run_defaults[8] = {0, 0, 0, 1, 70, 500, 100, 0};
       return run_defaults[field];
     }
+    case T_MOVE:  // speed_mm_s, telemetry_period_ms (as a Run's), start_on_button
+      return field == MV_SPEED ? 70 : (field == MV_TELEMETRY_PERIOD ? 100 : 0);
     default:
       return 0;  // Event.arg, Result.distance_um
   }

@@ -29,6 +29,7 @@ enum MsgType {
   T_RUN = 4,
   T_STOP = 5,
   T_SET_ID = 6,
+  T_MOVE = 7,
   T_HELLO = 16,
   T_PARAMS = 17,
   T_ACCEPT = 18,
@@ -54,6 +55,16 @@ enum {
   RUN_SIZE,
   RUN_TELEMETRY_PERIOD,
   RUN_START_ON_BUTTON
+};
+// Move: a turn on the spot, a straight, a final turn (centidegrees CCW positive, mm)
+enum {
+  MV_RUN_ID = 0,
+  MV_TURN,
+  MV_DISTANCE,
+  MV_FINAL_TURN,
+  MV_SPEED,
+  MV_TELEMETRY_PERIOD,
+  MV_START_ON_BUTTON
 };
 enum {
   HELLO_PROTOCOL_VERSION = 0,  // text[0] firmware_version, text[1] robot_id
@@ -85,7 +96,14 @@ enum { ERR_REF_SEQ = 0, ERR_CODE };
 enum { ACK_REF_SEQ = 0 };
 enum { CR_RUN_ID = 0, CR_FIX, CR_LINE, CR_SENSOR, CR_COUNTS_LEFT, CR_COUNTS_RIGHT };
 
-enum Procedure { PROC_CIRCUIT = 0, PROC_LINEAR = 1, PROC_UMBMARK = 2, PROC_UMBMARK_TARGET = 3 };
+enum Procedure {
+  PROC_CIRCUIT = 0,
+  PROC_LINEAR = 1,
+  PROC_UMBMARK = 2,
+  PROC_UMBMARK_TARGET = 3,
+  PROC_TURN_AROUND = 4,
+  PROC_MOVE = 5  // a Move message's runs (a Run with procedure 5 is refused: bad argument)
+};
 enum Direction { DIR_CCW = 0, DIR_CW = 1 };
 enum Edition { ED_STANDARD = 0, ED_TURTLE = 1, ED_HYPER = 2 };
 enum RobotState { ST_IDLE = 0, ST_RUNNING = 1, ST_WAITING_BUTTON = 2 };
@@ -103,7 +121,8 @@ enum AbortReason {
   AB_LINE_LOST = 2,
   AB_TIMEOUT = 3,
   AB_POWER = 4,
-  AB_TARGET_NOT_FOUND = 5
+  AB_TARGET_NOT_FOUND = 5,
+  AB_LINE_END_NOT_FOUND = 6
 };
 enum Fix { FIX_START = 0, FIX_END = 1 };  // which pose fix a Crossing belongs to
 enum SegmentKind { SEG_STRAIGHT = 0, SEG_TURN = 1 };
