@@ -486,6 +486,276 @@ TEST(umbmark_target_needs_the_target_within_leg_1) {
   CHECK_EQ(f.rig.fw.state(), ST_RUNNING);  // laps are allowed, as for umbmark
 }
 
+// ----------------------------------------------------------------------------- turn_around
+Message move_msg(uint16_t seq, uint32_t run_id, int turn, int distance, int final_turn,
+                 int speed = 70, int telemetry = 0, int button = 0) {
+  return mk(T_MOVE, seq, {run_id, turn, distance, final_turn, speed, telemetry, button});
+}
+
+// The heading wrapped to (-pi, pi].
+double wrap(double a) { return std::remainder(a, 2 * PI); }
+
+TEST(turn_around_follows_to_the_line_end_and_turns_left) {
+  Fixture f(strip());  // the strip's line runs from x = -200 to 700, ticks at 0 and 500
+  f.rig.bot.place(-150.0, 1.0, 0.02);
+  f.log.clear();
+  f.rig.send(run_msg(160, 101, PROC_TURN_AROUND, DIR_CCW, 1, 70, 1500, 100));
+  const int steps = f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK(of_type(f.msgs(), T_EVENT, EV_TICK).empty());  // ticks crossed without events
+  CHECK(of_type(f.msgs(), T_SEGMENT).empty());
+  CHECK(of_type(f.msgs(), T_TELEMETRY).size() > 100);
+  check_seqs(f.msgs());
+  // the line ends at x = 700 under the sensors (38 mm ahead): the axle is there 38 mm earlier,
+  // then 500 ms at 70 mm/s until the line counts as ended, then 12 mm of braking
+  const double stop_x = 700.0 - 38.0 + 35.0 + 12.25;
+  std::printf("    stopped at x %.1f y %.1f theta %.4f after %d ms\n", f.rig.bot.x(),
+              f.rig.bot.y(), f.rig.bot.theta(), steps * 10);
+  CHECK_NEAR(f.rig.bot.x(), stop_x, 6.0);
+  CHECK_NEAR(f.rig.bot.y(), 0.0, 3.0);
+  CHECK_NEAR(f.rig.bot.theta(), PI, 0.03);  // turned left by half a turn, on the spot
+  const Message res = of_type(f.msgs(), T_RESULT)[0];
+  CHECK_EQ(res.v[RES_PROCEDURE], PROC_TURN_AROUND);
+  CHECK_EQ(res.v[RES_N_SEGMENTS], 0);
+  CHECK_EQ(res.v[RES_DISTANCE], 0);
+  // the pose relative to the run's start (its heading 0.02 rad left of the plant's x axis)
+  CHECK_NEAR(res.v[RES_X] / 1000.0, (stop_x + 150.0) * std::cos(0.02), 6.0);
+  CHECK_NEAR(res.v[RES_THETA] / 1e6, PI - 0.02, 0.03);
+  CHECK_EQ(f.rig.last.motor_left, 0);
+  CHECK_EQ(f.rig.last.motor_right, 0);
+  // (1.2 s lead + 12.3 s on the line, stop, half a turn in ~3.5 s, settles)
+  CHECK(steps * 10 > 15000 && steps * 10 < 19000);
+}
+
+TEST(turn_around_cw_turns_right) {
+  Fixture f(strip());
+  f.rig.bot.place(300.0, 0.0, 0.0);
+  f.log.clear();
+  f.rig.send(run_msg(161, 102, PROC_TURN_AROUND, DIR_CW, 1, 100, 1000, 0));
+  f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK_NEAR(f.rig.bot.theta(), -PI, 0.03);
+  CHECK_NEAR(of_type(f.msgs(), T_RESULT)[0].v[RES_THETA] / 1e6, -PI, 0.03);
+  // at 100 mm/s: 50 mm after the line's end, then 25 mm of braking
+  CHECK_NEAR(f.rig.bot.x(), 700.0 - 38.0 + 50.0 + 25.0, 8.0);
+}
+
+TEST(turn_around_without_the_line_is_line_lost_at_once) {
+  Fixture f(strip());
+  f.rig.bot.place(-150.0, 40.0, 0.0);  // beside the line
+  f.log.clear();
+  f.rig.send(run_msg(162, 103, PROC_TURN_AROUND, DIR_CCW, 1, 70, 1000, 0));
+  const int steps = f.rig.run_until_idle(10000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(1) Event(run_abort)");
+  CHECK_EQ(f.msgs().back().v[EV_ARG], AB_LINE_LOST);
+  CHECK_EQ(steps, 1);  // the first sample
+  const Message res = of_type(f.msgs(), T_RESULT)[0];
+  CHECK_EQ(res.v[RES_PROCEDURE], PROC_TURN_AROUND);
+}
+
+TEST(turn_around_gives_up_after_size_mm_of_line) {
+  Fixture f(strip());
+  f.rig.bot.place(-150.0, 0.0, 0.0);
+  f.log.clear();
+  f.rig.send(run_msg(163, 104, PROC_TURN_AROUND, DIR_CCW, 1, 70, 300, 0));
+  f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(1) Event(run_abort)");
+  CHECK_EQ(f.msgs().back().v[EV_ARG], AB_LINE_END_NOT_FOUND);
+  const Message res = of_type(f.msgs(), T_RESULT)[0];
+  CHECK_NEAR(res.v[RES_X] / 1000.0, 300.0, 1.0);  // the moment its travel passed 300 mm
+  CHECK_NEAR(f.rig.bot.x(), 150.0, 3.0);
+  CHECK_NEAR(f.rig.bot.theta(), 0.0, 0.02);  // no turn
+}
+
+TEST(turn_around_ends_where_the_line_ends_within_size_mm) {
+  // The line ends after 812 mm of line followed (x = -150 .. 662 under the sensors); the run
+  // allows 820: the end counts, although the travel passes 820 mm before the end is declared.
+  Fixture f(strip());
+  f.rig.bot.place(-150.0, 0.0, 0.0);
+  f.log.clear();
+  f.rig.send(run_msg(164, 105, PROC_TURN_AROUND, DIR_CCW, 1, 70, 820, 0));
+  f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  // and 800 is too little
+  Fixture g(strip());
+  g.rig.bot.place(-150.0, 0.0, 0.0);
+  g.log.clear();
+  g.rig.send(run_msg(165, 106, PROC_TURN_AROUND, DIR_CCW, 1, 70, 800, 0));
+  g.rig.run_until_idle(60000);
+  CHECK_EQ(g.msgs().back().v[EV_ARG], AB_LINE_END_NOT_FOUND);
+}
+
+TEST(turn_around_takes_one_lap_only) {
+  Fixture f(strip());
+  f.log.clear();
+  f.rig.send(run_msg(166, 107, PROC_TURN_AROUND, DIR_CCW, 2, 70, 1000, 0));
+  CHECK_EQ(shape(f.msgs()), "Reject(2)");
+  CHECK_EQ(f.rig.fw.state(), ST_IDLE);
+}
+
+TEST(calibration_chain_ccw_turn_around_cw) {
+  // The hands-off chain on the circuit: a ccw circuit ends on the upper straight heading -x;
+  // turn_around (ccw) follows it to its end at x = -200 and turns: a cw circuit from there.
+  Fixture f(circuit());
+  f.rig.bot.place(-150.0, 0.0, 0.0);
+  const std::string circuit_shape =
+      "Accept Event(run_start) Segment(0) Event(segment_end) Segment(1) Event(segment_end) "
+      "Segment(2) Event(segment_end) Result(0) Event(run_end)";
+  f.log.clear();
+  f.rig.send(run_msg(170, 110, PROC_CIRCUIT, DIR_CCW, 1, 70, 500, 0));
+  f.rig.run_until_idle(120000);
+  CHECK_EQ(shape(f.msgs()), circuit_shape);
+  f.log.clear();
+  f.rig.send(run_msg(171, 111, PROC_TURN_AROUND, DIR_CCW, 1, 70, 500, 0));
+  f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK(of_type(f.msgs(), T_EVENT, EV_TICK).empty());  // it crossed T3 without an event
+  std::printf("    turned around at x %.1f y %.1f theta %.3f\n", f.rig.bot.x(), f.rig.bot.y(),
+              wrap(f.rig.bot.theta()));
+  CHECK_NEAR(f.rig.bot.y(), 300.0, 5.0);
+  CHECK_NEAR(f.rig.bot.x(), -200.0 + 38.0 - 35.0 - 12.25, 8.0);
+  CHECK_NEAR(wrap(f.rig.bot.theta()), 0.0, 0.05);  // facing +x: the cw circuit's start
+  f.log.clear();
+  f.rig.send(run_msg(172, 112, PROC_CIRCUIT, DIR_CW, 1, 70, 500, 0));
+  f.rig.run_until_idle(120000);
+  CHECK_EQ(shape(f.msgs()), circuit_shape);
+  const std::vector<Message> segs = of_type(f.msgs(), T_SEGMENT);
+  if (segs.size() == 3) CHECK(segs[1].v[SEG_DELTA_LEFT] > segs[1].v[SEG_DELTA_RIGHT]);  // right
+}
+
+// ------------------------------------------------------------------------------------ Move
+TEST(move_turns_drives_and_turns) {
+  Fixture f;  // blank floor: odometry only
+  f.rig.bot.place(100.0, 50.0, 0.3);
+  f.log.clear();
+  f.rig.send(move_msg(180, 120, 9000, 300, -4500, 70, 100));
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start)");
+  const int steps = f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK_EQ(f.msgs()[0].v[ACCEPT_RUN_ID], 120);
+  check_seqs(f.msgs());
+  CHECK(of_type(f.msgs(), T_TELEMETRY).size() > 50);
+  // a quarter turn left, 300 mm along the start heading + 90 deg, an eighth of a turn right
+  const double h1 = 0.3 + PI / 2;
+  std::printf("    at x %.2f y %.2f theta %.4f after %d ms\n", f.rig.bot.x(), f.rig.bot.y(),
+              f.rig.bot.theta(), steps * 10);
+  CHECK_NEAR(f.rig.bot.x(), 100.0 + 300.0 * std::cos(h1), 3.0);
+  CHECK_NEAR(f.rig.bot.y(), 50.0 + 300.0 * std::sin(h1), 3.0);
+  CHECK_NEAR(f.rig.bot.theta(), 0.3 + PI / 4, 0.02);
+  const Message res = of_type(f.msgs(), T_RESULT)[0];
+  CHECK_EQ(res.v[RES_RUN_ID], 120);
+  CHECK_EQ(res.v[RES_PROCEDURE], PROC_MOVE);
+  CHECK_EQ(res.v[RES_STATUS], RS_OK);
+  CHECK_EQ(res.v[RES_N_SEGMENTS], 0);
+  // the odometry relative to the move's start: (0, 300), a net eighth of a turn left
+  CHECK_NEAR(res.v[RES_X] / 1000.0, 0.0, 2.0);
+  CHECK_NEAR(res.v[RES_Y] / 1000.0, 300.0, 1.0);
+  CHECK_NEAR(res.v[RES_THETA] / 1e6, PI / 4, 0.01);
+  CHECK_EQ(f.rig.last.motor_left, 0);
+  CHECK_EQ(f.rig.last.motor_right, 0);
+}
+
+TEST(move_straight_is_a_umbmark_leg) {
+  Fixture f;
+  f.log.clear();
+  f.rig.send(move_msg(181, 121, 0, 400, 0, 100));
+  double fastest = 0.0, turned = 0.0;
+  int moving = 0;
+  for (int i = 0; i < 1000 && f.rig.fw.state() != ST_IDLE; ++i) {
+    const double x0 = f.rig.bot.x(), th0 = f.rig.bot.theta();
+    f.rig.step();
+    const double v = (f.rig.bot.x() - x0) / 0.01;
+    if (v > fastest) fastest = v;
+    if (v > 1.0) ++moving;
+    turned = std::max(turned, std::fabs(f.rig.bot.theta() - th0));
+  }
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK_NEAR(fastest, 100.0, 5.0);  // the Move's speed
+  CHECK(turned < 0.002);  // no turn on the spot: both turns are zero
+  // a trapezoid at 200 mm/s^2: 0.5 s up, 3.5 s at 100 mm/s, 0.5 s down
+  CHECK_NEAR(moving * 10, 4500, 200);
+  CHECK_NEAR(f.rig.bot.x(), 400.0, 1.5);
+  CHECK_NEAR(f.rig.bot.y(), 0.0, 1.0);
+  CHECK_NEAR(of_type(f.msgs(), T_RESULT)[0].v[RES_X] / 1000.0, 400.0, 0.5);
+}
+
+TEST(move_turns_only_and_nothing) {
+  Fixture f;
+  f.log.clear();
+  f.rig.send(move_msg(182, 122, -18000, 0, 0));  // half a turn right, on the spot
+  f.rig.run_until_idle(30000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK_NEAR(f.rig.bot.theta(), -PI, 0.02);
+  CHECK_NEAR(f.rig.bot.x(), 0.0, 1.0);
+  CHECK_NEAR(f.rig.bot.y(), 0.0, 1.0);
+  f.log.clear();
+  f.rig.send(move_msg(183, 123, 0, 0, 4500));  // the final turn alone
+  f.rig.run_until_idle(30000);
+  CHECK_NEAR(wrap(f.rig.bot.theta() + PI), PI / 4, 0.02);
+  CHECK_NEAR(of_type(f.msgs(), T_RESULT)[0].v[RES_THETA] / 1e6, PI / 4, 0.01);
+  // a move of nothing: Result at once, in the period it starts
+  f.log.clear();
+  f.rig.send(move_msg(184, 124, 0, 0, 0));
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK_EQ(f.rig.fw.state(), ST_IDLE);
+  const Message res = of_type(f.msgs(), T_RESULT)[0];
+  CHECK_EQ(res.v[RES_PROCEDURE], PROC_MOVE);
+  CHECK_EQ(res.v[RES_X], 0);
+  CHECK_EQ(res.v[RES_THETA], 0);
+}
+
+TEST(move_is_accepted_and_refused_like_a_run) {
+  Fixture f;
+  f.log.clear();
+  f.rig.send(run_msg(190, 130, PROC_MOVE, DIR_CCW));  // a move comes as a Move
+  CHECK_EQ(shape(f.msgs()), "Reject(2)");
+  CHECK_EQ(f.msgs()[0].v[REJECT_REF_SEQ], 190);
+  f.log.clear();
+  f.rig.send(move_msg(191, 131, 9000, 200, 0, 70, 0, 1));  // start on button
+  CHECK_EQ(shape(f.msgs()), "Accept Event(waiting_button)");
+  f.log.clear();
+  f.rig.send(move_msg(192, 131, 9000, 200, 0, 70, 0, 1));  // retransmitted
+  f.rig.send(move_msg(193, 132, 0, 100, 0));               // another while busy
+  f.rig.send(run_msg(194, 133, PROC_UMBMARK, DIR_CCW));
+  CHECK_EQ(shape(f.msgs()), "Accept Reject(1)");
+  CHECK_EQ(f.msgs()[0].v[ACCEPT_REF_SEQ], 192);
+  CHECK_EQ(of_type(f.msgs(), T_REJECT).size(), 2u);
+  f.rig.button = true;
+  for (int i = 0; i < 5; ++i) f.rig.step();
+  f.rig.button = false;
+  f.log.clear();
+  f.rig.run_until_idle(30000);
+  CHECK_EQ(shape(f.msgs()), "Event(run_start) Result(0) Event(run_end)");
+  CHECK_NEAR(f.rig.bot.y(), 200.0, 3.0);
+  // Stop aborts a move
+  f.rig.send(move_msg(195, 134, 0, 1000, 0));
+  for (int i = 0; i < 200; ++i) f.rig.step();
+  f.log.clear();
+  f.rig.send(mk(T_STOP, 196));
+  CHECK_EQ(shape(f.msgs()), "Ack Result(1) Event(run_abort)");
+  CHECK_EQ(f.msgs()[1].v[RES_PROCEDURE], PROC_MOVE);
+  CHECK_EQ(f.msgs()[2].v[EV_ARG], AB_STOP);
+}
+
+TEST(move_out_of_range_fields_are_bad_frames) {
+  Fixture f;
+  f.log.clear();
+  Message m = move_msg(200, 140, 18001, 0, 0);
+  f.rig.send(m);
+  m = move_msg(201, 140, 0, 5001, 0);
+  f.rig.send(m);
+  m = move_msg(202, 140, 0, 0, -18001);
+  f.rig.send(m);
+  m = move_msg(203, 140, 0, 100, 0, 9);
+  f.rig.send(m);
+  CHECK_EQ(shape(f.msgs()), "Error(1)");
+  CHECK_EQ(of_type(f.msgs(), T_ERROR).size(), 4u);
+  CHECK_EQ(f.rig.fw.state(), ST_IDLE);
+  f.log.clear();
+  f.rig.send(move_msg(204, 141, -18000, 5000, 18000, 1000, 60000, 1));  // the edges
+  CHECK_EQ(shape(f.msgs()), "Accept Event(waiting_button)");
+}
+
 TEST(stop_aborts_a_run) {
   Fixture f(circuit());
   f.rig.bot.place(-150.0, 0.0, 0.0);

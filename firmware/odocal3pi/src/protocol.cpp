@@ -224,10 +224,10 @@ size_t encode_payload(const Message& m, uint8_t* out, size_t cap) {
   uint8_t iv = 0, it = 0;
   for (uint8_t i = 0; i < nf; ++i) {
     const uint8_t k = OC_BYTE(&sc->kinds[i]);
-    if (k == K_I32) {
-      w.sint(m.v[iv++]);
-    } else if (is_int_kind(k)) {
+    if (k == K_U32) {  // (the only kind whose values do not all fit an int32)
       w.uint(m.u(iv++));
+    } else if (is_int_kind(k)) {
+      w.sint(m.v[iv++]);
     } else if (k == K_SENSORS) {
       w.array(N_SENSORS);
       for (uint8_t j = 0; j < N_SENSORS; ++j) w.uint(m.sensors[j]);
