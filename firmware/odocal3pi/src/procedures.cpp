@@ -261,26 +261,29 @@ void Robot::run_request(const Message& m) {
   // A Move is a run of procedure 5 (a Run may not ask for it); laps only for the squares;
   // the pose target must lie within the first leg.
   const bool mv = m.type == T_MOVE;
-  const uint8_t proc = mv ? static_cast<uint8_t>(PROC_MOVE) : static_cast<uint8_t>(m.v[RUN_PROCEDURE]);
-  if (!mv && (proc == PROC_MOVE || ((proc & ~1u) != PROC_UMBMARK && m.v[RUN_LAPS] != 1) ||
-              (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM))) {
-    send_reply(T_REJECT, m.seq, RJ_BAD_ARGUMENT);
-    return;
+  uint8_t proc = PROC_MOVE;
+  if (!mv) {
+    proc = static_cast<uint8_t>(m.v[RUN_PROCEDURE]);
+    if (proc == PROC_MOVE || ((proc & ~1u) != PROC_UMBMARK && m.v[RUN_LAPS] != 1) ||
+        (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM)) {
+      send_reply(T_REJECT, m.seq, RJ_BAD_ARGUMENT);
+      return;
+    }
   }
   send_reply(T_ACCEPT, m.seq, m.v[RUN_ID]);
   memset(&s_.run, 0, sizeof(s_.run));
   rc.run_id = m.u(RUN_ID);
   rc.procedure = proc;
   rc.speed_mm_s = static_cast<uint16_t>(m.v[RUN_SPEED]);  // (MV_SPEED: the same field)
-  // a Move's telemetry period and button flag come one field earlier than a Run's
-  const uint8_t o = mv ? 1 : 0;
-  rc.telemetry_period_ms = static_cast<uint16_t>(m.v[RUN_TELEMETRY_PERIOD - o]);
-  rc.start_on_button = static_cast<uint8_t>(m.v[RUN_START_ON_BUTTON - o]);
+  rc.telemetry_period_ms = static_cast<uint16_t>(m.v[RUN_TELEMETRY_PERIOD]);
+  rc.start_on_button = static_cast<uint8_t>(m.v[RUN_START_ON_BUTTON]);
   if (mv) {
     rc.laps = 1;  // (the timeout's lap)
     rc.turn_cdeg = static_cast<int16_t>(m.v[MV_TURN]);
     rc.size_mm = static_cast<uint16_t>(m.v[MV_DISTANCE]);
     rc.final_cdeg = static_cast<int16_t>(m.v[MV_FINAL_TURN]);
+    rc.telemetry_period_ms = static_cast<uint16_t>(m.v[MV_TELEMETRY_PERIOD]);
+    rc.start_on_button = static_cast<uint8_t>(m.v[MV_START_ON_BUTTON]);
   } else {
     rc.direction = static_cast<uint8_t>(m.v[RUN_DIRECTION]);
     rc.laps = static_cast<uint8_t>(m.v[RUN_LAPS]);
@@ -381,15 +384,10 @@ void Robot::leg(uint8_t k) {
   const float sgn = sign_dir();
   const uint8_t a = k % 4;
   r.leg = k;
-  s_.leg_x0 = (a == 1 || a == 2) ? side : 0.0f;
-  s_.leg_y0 = a >= 2 ? sgn * side : 0.0f;
-  s_.leg_dx = dir_x[a];
-  s_.leg_dy = sgn * dir_y[a];
-  s_.leg_len = side;
   s_.h_target = sgn * HALF_PI_F * k;
-  s_.steer = STEER_HEADING;
-  s_.vmode = V_LEG;
-  s_.check = CHECK_LEG;
+  straight(side, dir_x[a], sgn * dir_y[a]);
+  s_.leg_x0 = (a == 1 || a == 2) ? side : 0.0f;  // from the corner, not from the odometry
+  s_.leg_y0 = a >= 2 ? sgn * side : 0.0f;
   if (r.procedure == PROC_UMBMARK_TARGET && k == 0) record_fix(FIX_START, TARGET_SLOW_FROM_MM);
 }
 

@@ -102,12 +102,13 @@ int32_t field_default(uint8_t type, uint8_t field) {
   switch (type) {
     case T_HELLO_REQ:
       return PROTOCOL_VERSION;
+    case T_MOVE:  // speed_mm_s, telemetry_period_ms, start_on_button: a Run's defaults
+      if (field >= MV_TELEMETRY_PERIOD) ++field;
+      // fall through
     case T_RUN: {
       static const int16_t run_defaults[8] = {0, 0, 0, 1, 70, 500, 100, 0};
       return run_defaults[field];
     }
-    case T_MOVE:  // speed_mm_s, telemetry_period_ms (as a Run's), start_on_button
-      return field == MV_SPEED ? 70 : (field == MV_TELEMETRY_PERIOD ? 100 : 0);
     default:
       return 0;  // Event.arg, Result.distance_um
   }
