@@ -585,12 +585,16 @@ TEST(turn_around_ends_where_the_line_ends_within_size_mm) {
   CHECK_EQ(g.msgs().back().v[EV_ARG], AB_LINE_END_NOT_FOUND);
 }
 
-TEST(turn_around_takes_one_lap_only) {
+TEST(turn_around_ignores_laps) {
+  // laps mean nothing to a turn_around (as to the simulator's model): accepted, one run
   Fixture f(strip());
+  f.rig.bot.place(300.0, 0.0, 0.0);
   f.log.clear();
-  f.rig.send(run_msg(166, 107, PROC_TURN_AROUND, DIR_CCW, 2, 70, 1000, 0));
-  CHECK_EQ(shape(f.msgs()), "Reject(2)");
-  CHECK_EQ(f.rig.fw.state(), ST_IDLE);
+  f.rig.send(run_msg(166, 107, PROC_TURN_AROUND, DIR_CCW, 3, 70, 1000, 0));
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start)");
+  f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
+  CHECK_NEAR(f.rig.bot.theta(), PI, 0.03);  // half a turn, once
 }
 
 TEST(calibration_chain_ccw_turn_around_cw) {

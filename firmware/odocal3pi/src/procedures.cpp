@@ -258,13 +258,13 @@ void Robot::run_request(const Message& m) {
     }
     return;
   }
-  // A Move is a run of procedure 5 (a Run may not ask for it); laps only for the squares;
-  // the pose target must lie within the first leg.
+  // A Move is a run of procedure 5 (a Run may not ask for it); one lap of a line run (the
+  // circuit, the strip: turn_around ignores laps); the pose target must lie within leg 1.
   const bool mv = m.type == T_MOVE;
   uint8_t proc = PROC_MOVE;
   if (!mv) {
     proc = static_cast<uint8_t>(m.v[RUN_PROCEDURE]);
-    if (proc == PROC_MOVE || ((proc & ~1u) != PROC_UMBMARK && m.v[RUN_LAPS] != 1) ||
+    if (proc == PROC_MOVE || (proc <= PROC_LINEAR && m.v[RUN_LAPS] != 1) ||
         (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM)) {
       send_reply(T_REJECT, m.seq, RJ_BAD_ARGUMENT);
       return;
@@ -465,8 +465,11 @@ void Robot::search() {
 // ------------------------------------------------------------------- move and turn_around
 // The next part of a move (leg 0 the first turn, 1 the straight, 2 the final turn; a zero part
 // is skipped), each ending in a settle that calls this again; after the last, the Result.
-// turn_around joins at part 2 once it has stopped past the line's end: half a turn from its
-// heading now, in the run's direction.
+// Headings are targets in the odometry frame, as a UMBmark's corners are: each turn is by its
+// angle from the heading the robot held (h_target: 0 at the start; turn_around: the heading at
+// the line's end, where it joins at part 2 with half a turn in its direction), and the straight
+// runs from the move's start along the first turn's heading. So a part's small error is taken
+// out by the next one, not carried.
 void Robot::next_part() {
   RunCtx& r = *opaque(&s_.run);
   int16_t cdeg;
@@ -474,14 +477,16 @@ void Robot::next_part() {
     const uint8_t k = r.leg++;
     if (k == 1) {
       if (!r.size_mm) continue;
-      const float h = s_.h_target;  // the first turn's (or the start) heading
-      return straight(static_cast<float>(r.size_mm), cosf(h), sinf(h));
+      const float h = s_.h_target;
+      straight(static_cast<float>(r.size_mm), cosf(h), sinf(h));
+      s_.leg_x0 = s_.leg_y0 = 0.0f;
+      return;
     }
     if (k > 2) return finish();
     cdeg = k ? r.final_cdeg : r.turn_cdeg;
     if (cdeg) break;
   }
-  turn_to(odo_.theta() + static_cast<float>(cdeg) * (PI_F / 18000.0f));
+  turn_to(s_.h_target + static_cast<float>(cdeg) * (PI_F / 18000.0f));
 }
 
 // Rising edges of the sensors in `mask` (bit j = DN(j+1)): one Crossing each, sent at once.
@@ -771,9 +776,14 @@ void Robot::control(const Inputs& in, Outputs* out) {
     abort_run(AB_TIMEOUT);
   } else if (lost) {
     abort_run(lost);
-  } else if (line_end) {  // turn_around: stop, settle, then the turn (part 2)
+  } else if (line_end) {
+    // turn_around: stop holding the heading it has now (from here along it), settle, then
+    // the half turn from that heading (part 2)
+    const float h = odo_.theta();
+    s.h_target = h;
+    straight(0.0f, cosf(h), sinf(h));
     s.run.leg = 2;
-    settle(THEN_PART, STEER_NONE);
+    settle(THEN_PART, STEER_HEADING);
   } else if (s.lp.battery_low_ms >= BATTERY_LOW_MS) {
     abort_run(AB_POWER);
   } else if (leg_done && s.check == CHECK_LEG) {  // (a complete end fix has stopped it)
