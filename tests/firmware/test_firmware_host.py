@@ -666,3 +666,136 @@ def test_conformance_umbmark_target_bad_side(cosim):
     names = [type(m).__name__ for m in cs.cc]
     assert names == ["Hello", "Reject", "Accept", "Event"]
     assert cs.cc[1].reason == sp.RejectReason.BAD_ARGUMENT
+
+
+# ------------------------------------------------------------ transitions: turn_around, move
+def _plants_agree(cs: CoSim, mm: float = 3.0, rad: float = 0.02) -> None:
+    """Both plants (the model's and the core's) ended where the other did."""
+    a, b = cs.plants
+    assert abs(a.x - b.x) <= mm and abs(a.y - b.y) <= mm, (a.x, a.y, b.x, b.y)
+    assert abs(a.th - b.th) <= rad, (a.th, b.th)
+
+
+@needs_host
+def test_conformance_turn_around(cosim):
+    """turn_around on the strip: it follows the line (ticks crossed without events) to its end,
+    stops and turns half a turn left; the same messages, pose and plant pose from both."""
+    cs = cosim(track=T.LinearStrip(), pose=(250.0, 2.0, 0.01), radii=(16.2, 16.3))
+    cs.send(
+        sp.Run(seq=1, run_id=15, procedure=4, direction=0, size_mm=1000, telemetry_period_ms=200)
+    )
+    cs.run_until_idle(40)
+    assert [k[0] for k in shape(cs.cc)] == ["Hello", "Accept", "Event", "Result", "Event"]
+    for msgs in (cs.cc, cs.py):
+        res = of(msgs, sp.Result)[0]
+        assert res.status == sp.RunStatus.OK and res.procedure == sp.Procedure.TURN_AROUND
+        assert res.theta_urad == pytest.approx(math.pi * 1e6, abs=50000)
+        assert not of(msgs, sp.Event, sp.EventKind.TICK) and not of(msgs, sp.Segment)
+    assert_run_conforms(cs)
+    _plants_agree(cs)
+    # stopped past the line's end (700 mm; the sensors 38 mm ahead), turned on the spot
+    assert 690.0 < cs.plants[1].x < 725.0
+    assert cs.plants[1].th == pytest.approx(math.pi, abs=0.05)
+
+
+@needs_host
+def test_conformance_turn_around_aborts(cosim):
+    """No line at the first sample: line_lost at once; more line than size_mm:
+    line_end_not_found."""
+    cs = cosim(track=T.LinearStrip(), pose=(-150.0, 40.0, 0.0))  # beside the line
+    cs.send(sp.Run(seq=1, run_id=16, procedure=4, direction=1, size_mm=600))
+    cs.run_until_idle(5)
+    assert of(cs.cc, sp.Event, sp.EventKind.RUN_ABORT)[0].arg == sp.AbortReason.LINE_LOST
+    assert_run_conforms(cs, time_tol_ms=0)
+    cs = cosim(track=T.LinearStrip(), pose=(-150.0, 0.0, 0.0))
+    cs.send(sp.Run(seq=1, run_id=17, procedure=4, direction=0, size_mm=250))
+    cs.run_until_idle(20)
+    for msgs in (cs.cc, cs.py):
+        abort = of(msgs, sp.Event, sp.EventKind.RUN_ABORT)
+        assert abort and abort[0].arg == sp.AbortReason.LINE_END_NOT_FOUND
+        assert of(msgs, sp.Result)[0].x_um == pytest.approx(250000, abs=1500)
+    assert_run_conforms(cs)
+
+
+@needs_host
+def test_conformance_move(cosim):
+    """A Move (the golden vector's: -90 deg, 250 mm, +45.5 deg) on a robot whose wheels are
+    not its parameters: the same messages and odometry from both, and the plants agree."""
+    cs = cosim(track=None, radii=(16.2, 16.3), half_wheelbase=43.2)
+    cs.send(
+        sp.Move(
+            seq=1, run_id=70004, turn_cdeg=-9000, distance_mm=250, final_turn_cdeg=4550,
+            telemetry_period_ms=100,
+        )
+    )  # fmt: skip
+    cs.run_until_idle(40)
+    assert [k[0] for k in shape(cs.cc)] == ["Hello", "Accept", "Event", "Result", "Event"]
+    for msgs in (cs.cc, cs.py):
+        res = of(msgs, sp.Result)[0]
+        assert res.procedure == sp.Procedure.MOVE and res.status == sp.RunStatus.OK
+        # by odometry: 250 mm along -y, then facing -44.5 deg
+        assert res.x_um == pytest.approx(0, abs=2000)
+        assert res.y_um == pytest.approx(-250000, abs=1500)
+        assert res.theta_urad == pytest.approx(math.radians(-44.5) * 1e6, abs=10000)
+    assert_run_conforms(cs)
+    _plants_agree(cs)
+
+
+@needs_host
+def test_conformance_move_requests(cosim):
+    """A Move is accepted and refused as a Run is: a Run asking for procedure 5 is a bad
+    argument, a move of nothing ends at once, a Move while busy is refused, its retransmission
+    accepted again; Stop aborts it."""
+    cs = cosim()
+    cs.send(sp.Run(seq=1, run_id=30, procedure=5, direction=0))
+    cs.send(sp.Move(seq=2, run_id=31, turn_cdeg=0, distance_mm=0, final_turn_cdeg=0))
+    cs.step(2)
+    cs.send(sp.Move(seq=3, run_id=32, turn_cdeg=0, distance_mm=400, final_turn_cdeg=0))
+    cs.step(50)
+    cs.send(sp.Move(seq=4, run_id=32, turn_cdeg=0, distance_mm=400, final_turn_cdeg=0))
+    cs.send(sp.Move(seq=5, run_id=33, turn_cdeg=9000, distance_mm=0, final_turn_cdeg=0))
+    cs.step(50)
+    cs.send(sp.Stop(seq=6))
+    cs.step(3)
+    assert shape(cs.cc) == shape(cs.py)
+    names = [type(m).__name__ for m in cs.cc]
+    assert names == [
+        "Hello", "Reject", "Accept", "Event", "Result", "Event", "Accept", "Event", "Accept",
+        "Reject", "Ack", "Result", "Event",
+    ]  # fmt: skip
+    assert cs.cc[1].reason == sp.RejectReason.BAD_ARGUMENT
+    assert cs.cc[9].reason == sp.RejectReason.BUSY
+    assert [m.procedure for m in of(cs.cc, sp.Result)] == [sp.Procedure.MOVE] * 2
+    assert_run_conforms(cs)
+
+
+@needs_host
+@pytest.mark.slow
+def test_conformance_station_chain(cosim):
+    """The hands-off chain on the station from the person's one placement: circuit ccw,
+    turn_around ccw (the cw start), circuit cw, turn_around cw (at S: the ccw start), a move
+    back along the approach line; the same messages throughout."""
+    station = Station()
+    cs = cosim(track=station, pose=station.start_pose(), radii=(16.2, 16.3))
+    runs = [
+        sp.Run(seq=1, run_id=41, procedure=0, direction=0, telemetry_period_ms=0),
+        sp.Run(seq=2, run_id=42, procedure=4, direction=0, size_mm=600, telemetry_period_ms=0),
+        sp.Run(seq=3, run_id=43, procedure=0, direction=1, telemetry_period_ms=0),
+        sp.Run(seq=4, run_id=44, procedure=4, direction=1, size_mm=600, telemetry_period_ms=0),
+        sp.Move(
+            seq=5, run_id=45, turn_cdeg=0, distance_mm=150, final_turn_cdeg=0,
+            telemetry_period_ms=0,
+        ),
+    ]  # fmt: skip
+    for run in runs:
+        cs.send(run)
+        cs.run_until_idle(90)
+    results = of(cs.cc, sp.Result)
+    assert [(r.run_id, r.status) for r in results] == [(41 + k, 0) for k in range(5)]
+    assert [r.n_segments for r in results] == [3, 0, 3, 0, 0]
+    assert_run_conforms(cs)
+    _plants_agree(cs, mm=5.0, rad=0.03)
+    # after the cw turn_around the robot stood near S facing +x; the move took it 150 mm on
+    x_s = -station.approach_mm
+    assert x_s + 100.0 < cs.plants[1].x < x_s + 200.0
+    assert abs(cs.plants[1].y) < 10.0 and abs(cs.plants[1].th) < 0.1  # (+pi +pi -pi -pi)
