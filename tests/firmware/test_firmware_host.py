@@ -695,7 +695,8 @@ def test_conformance_turn_around(cosim):
     _plants_agree(cs)
     # stopped past the line's end (700 mm; the sensors 38 mm ahead), turned on the spot
     assert 690.0 < cs.plants[1].x < 725.0
-    assert cs.plants[1].th == pytest.approx(math.pi, abs=0.05)
+    # (the odometric half turn on wheels 1.6 % larger than the 16 mm in force)
+    assert cs.plants[1].th == pytest.approx(0.01 + math.pi * 16.25 / 16.0, abs=0.03)
 
 
 @needs_host
@@ -746,14 +747,21 @@ def test_conformance_move_requests(cosim):
     """A Move is accepted and refused as a Run is: a Run asking for procedure 5 is a bad
     argument, a move of nothing ends at once, a Move while busy is refused, its retransmission
     accepted again; Stop aborts it."""
+
+    def move(seq: int, run_id: int, turn: int, distance: int) -> sp.Move:
+        return sp.Move(
+            seq=seq, run_id=run_id, turn_cdeg=turn, distance_mm=distance, final_turn_cdeg=0,
+            telemetry_period_ms=0,
+        )  # fmt: skip
+
     cs = cosim()
     cs.send(sp.Run(seq=1, run_id=30, procedure=5, direction=0))
-    cs.send(sp.Move(seq=2, run_id=31, turn_cdeg=0, distance_mm=0, final_turn_cdeg=0))
+    cs.send(move(2, 31, 0, 0))
     cs.step(2)
-    cs.send(sp.Move(seq=3, run_id=32, turn_cdeg=0, distance_mm=400, final_turn_cdeg=0))
+    cs.send(move(3, 32, 0, 400))
     cs.step(50)
-    cs.send(sp.Move(seq=4, run_id=32, turn_cdeg=0, distance_mm=400, final_turn_cdeg=0))
-    cs.send(sp.Move(seq=5, run_id=33, turn_cdeg=9000, distance_mm=0, final_turn_cdeg=0))
+    cs.send(move(4, 32, 0, 400))
+    cs.send(move(5, 33, 9000, 0))
     cs.step(50)
     cs.send(sp.Stop(seq=6))
     cs.step(3)
