@@ -567,22 +567,24 @@ TEST(turn_around_gives_up_after_size_mm_of_line) {
   CHECK_NEAR(f.rig.bot.theta(), 0.0, 0.02);  // no turn
 }
 
-TEST(turn_around_ends_where_the_line_ends_within_size_mm) {
-  // The line ends after 812 mm of line followed (x = -150 .. 662 under the sensors); the run
-  // allows 820: the end counts, although the travel passes 820 mm before the end is declared.
+TEST(turn_around_needs_its_line_end_within_size_mm) {
+  // The sensors leave the line after 812 mm of travel (x = -150 .. 662 under them); the end
+  // counts 500 ms later, at about 847 mm: size_mm must cover that (the contract's "line end"
+  // is the line-lost condition), 840 does not.
   Fixture f(strip());
   f.rig.bot.place(-150.0, 0.0, 0.0);
   f.log.clear();
-  f.rig.send(run_msg(164, 105, PROC_TURN_AROUND, DIR_CCW, 1, 70, 820, 0));
+  f.rig.send(run_msg(164, 105, PROC_TURN_AROUND, DIR_CCW, 1, 70, 855, 0));
   f.rig.run_until_idle(60000);
   CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(0) Event(run_end)");
-  // and 800 is too little
   Fixture g(strip());
   g.rig.bot.place(-150.0, 0.0, 0.0);
   g.log.clear();
-  g.rig.send(run_msg(165, 106, PROC_TURN_AROUND, DIR_CCW, 1, 70, 800, 0));
+  g.rig.send(run_msg(165, 106, PROC_TURN_AROUND, DIR_CCW, 1, 70, 840, 0));
   g.rig.run_until_idle(60000);
+  CHECK_EQ(shape(g.msgs()), "Accept Event(run_start) Result(1) Event(run_abort)");
   CHECK_EQ(g.msgs().back().v[EV_ARG], AB_LINE_END_NOT_FOUND);
+  CHECK_NEAR(g.rig.bot.x(), 690.0, 3.0);  // off the line since x = 662
 }
 
 TEST(turn_around_ignores_laps) {
@@ -842,6 +844,28 @@ TEST(timeout_aborts_a_stuck_robot) {
   CHECK_EQ(of_type(f.msgs(), T_EVENT, EV_RUN_ABORT)[0].v[EV_ARG], AB_TIMEOUT);
   // 3 x (500 + 400 mm) / 70 mm/s + 10 s = 48.57 s
   CHECK_NEAR(steps * 10, 48571, 25);
+}
+
+TEST(timeouts_of_the_transitions) {
+  // three times the expected duration plus 10 s, as the model reckons it: turn_around its line
+  // at v, its half turn (3.354 s) and 6 s; a move its turns (0.18631 ms per centidegree), its
+  // straight at v and 2 s per part
+  Fixture f(strip());
+  f.rig.bot.place(-150.0, 0.0, 0.0);
+  f.rig.bot.blocked = true;
+  f.log.clear();
+  f.rig.send(run_msg(210, 150, PROC_TURN_AROUND, DIR_CCW, 1, 70, 500, 0));
+  int steps = f.rig.run_until_idle(100000);
+  CHECK_EQ(shape(f.msgs()), "Accept Event(run_start) Result(1) Event(run_abort)");
+  CHECK_EQ(f.msgs().back().v[EV_ARG], AB_TIMEOUT);
+  CHECK_NEAR(steps * 10, 3 * (500000 / 70 + 9354) + 10000, 15);
+  Fixture g;
+  g.rig.bot.blocked = true;
+  g.log.clear();
+  g.rig.send(move_msg(211, 151, 9000, 300, 0, 100));
+  steps = g.rig.run_until_idle(100000);
+  CHECK_EQ(g.msgs().back().v[EV_ARG], AB_TIMEOUT);
+  CHECK_NEAR(steps * 10, 3 * (3000 + 2000 + 2000 + 1677) + 10000, 15);
 }
 
 TEST(low_battery_aborts_with_power) {

@@ -719,6 +719,36 @@ def test_conformance_turn_around_aborts(cosim):
 
 
 @needs_host
+@pytest.mark.slow
+def test_conformance_turn_around_end_and_timeouts(cosim):
+    """The line's end is the line-lost condition, 500 ms after the sensors left the line: with
+    size_mm between the two (the strip's end at 812 mm of travel, declared at ~847) both give up;
+    a robot that cannot move times out at the same time in a turn_around and in a move."""
+    cs = cosim(track=T.LinearStrip(), pose=(-150.0, 0.0, 0.0))
+    cs.send(sp.Run(seq=1, run_id=18, procedure=4, direction=0, size_mm=840))
+    cs.run_until_idle(30)
+    for msgs in (cs.cc, cs.py):
+        assert of(msgs, sp.Event, sp.EventKind.RUN_ABORT)[0].arg == (
+            sp.AbortReason.LINE_END_NOT_FOUND
+        )
+    assert_run_conforms(cs)
+    for run in (
+        sp.Run(seq=1, run_id=19, procedure=4, direction=1, speed_mm_s=200, size_mm=300),
+        sp.Move(seq=1, run_id=20, turn_cdeg=9000, distance_mm=300, final_turn_cdeg=-500),
+    ):
+        cs = cosim(track=T.LinearStrip(), pose=(-150.0, 0.0, 0.0))
+        for p in cs.plants:
+            p.blocked = True
+        cs.send(run)
+        cs.run_until_idle(60)
+        ends = [of(m, sp.Event, sp.EventKind.RUN_ABORT) for m in (cs.cc, cs.py)]
+        assert ends[0] and ends[1]
+        assert ends[0][0].arg == ends[1][0].arg == sp.AbortReason.TIMEOUT
+        assert abs(ends[0][0].t_ms - ends[1][0].t_ms) <= 10
+        assert_run_conforms(cs)
+
+
+@needs_host
 def test_conformance_move(cosim):
     """A Move (the golden vector's: -90 deg, 250 mm, +45.5 deg) on a robot whose wheels are
     not its parameters: the same messages and odometry from both, and the plants agree."""

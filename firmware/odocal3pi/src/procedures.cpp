@@ -21,8 +21,6 @@ T* opaque(T* p) {
   return p;
 }
 
-float signf(float v) { return v > 0.0f ? 1.0f : (v < 0.0f ? -1.0f : 0.0f); }
-
 }  // namespace
 
 Robot::Robot(EepromIo& eeprom, FrameSink& sink)
@@ -278,7 +276,6 @@ void Robot::run_request(const Message& m) {
   rc.telemetry_period_ms = static_cast<uint16_t>(m.v[RUN_TELEMETRY_PERIOD]);
   rc.start_on_button = static_cast<uint8_t>(m.v[RUN_START_ON_BUTTON]);
   if (mv) {
-    rc.laps = 1;  // (the timeout's lap)
     rc.turn_cdeg = static_cast<int16_t>(m.v[MV_TURN]);
     rc.size_mm = static_cast<uint16_t>(m.v[MV_DISTANCE]);
     rc.final_cdeg = static_cast<int16_t>(m.v[MV_FINAL_TURN]);
@@ -319,25 +316,38 @@ void Robot::start() {
   // Timeout: three times the expected duration plus 10 s (as simswarm.firmware), in integer
   // milliseconds: UMBmark laps x (4 sides at v + 4 quarter turns of L = 42.7 mm at 40 mm/s
   // (6.707 s) + 8 s of stops); a line run (its length + 400 mm of leads) at v, the circuit's
-  // length taken as (2 + pi) x size (two straights and an arc of radius at most `size`).
+  // length taken as (2 + pi) x size (two straights and an arc of radius at most `size`);
+  // turn_around size_mm at v, its half turn (3.354 s) and 6 s; a move its turns at 40 mm/s
+  // (0.18631 ms per centidegree), its straight at v and 2 s per part.
   const uint32_t v = r.speed_mm_s > 1 ? r.speed_mm_s : 1;
   const uint32_t size = r.size_mm;
   uint32_t expect_ms;
   if (r.procedure <= PROC_LINEAR || r.procedure == PROC_TURN_AROUND) {  // line following
     const uint32_t length_um = r.procedure == PROC_CIRCUIT ? size * 51416u / 10u : size * 1000u;
-    expect_ms = (length_um + 400000u) / v;
+    uint32_t lead_um = 400000u, turn_ms = 0;
+    if (r.procedure == PROC_TURN_AROUND) {
+      lead_um = 0;
+      turn_ms = 3354u + 6000u;
+    }
+    expect_ms = (length_um + lead_um) / v + turn_ms;
     s_.uses_ticks = r.procedure <= PROC_LINEAR;  // turn_around crosses ticks without events
     s_.steer = STEER_LINE;
     s_.vmode = V_CRUISE;
     s_.check = CHECK_NONE;
+  } else if (r.procedure == PROC_MOVE) {
+    const int16_t t = r.turn_cdeg, f = r.final_cdeg;
+    uint32_t e = 1000u * size / v;
+    if (size) e += 2000u;
+    if (t) e += 2000u + static_cast<uint32_t>(t < 0 ? -t : t) * 12210u / 65536u;
+    if (f) e += 2000u + static_cast<uint32_t>(f < 0 ? -f : f) * 12210u / 65536u;
+    expect_ms = e;
+    s_.h_target = 0.0f;  // the straight holds it (unless the first turn sets another)
   } else {
-    // a move takes at most a lap's time (two half turns, one side, three stops)
     expect_ms = r.laps * (4000u * size / v + 6707u + 8000u);
     if (r.procedure == PROC_UMBMARK_TARGET) {  // the slow stretch of leg 1 and the search
       expect_ms += (size - 180u + 750u) * 1000u / 30u + 2000u;
     }
-    s_.h_target = 0.0f;  // a move's straight holds it (unless its first turn sets another)
-    if (r.procedure != PROC_MOVE) leg(0);
+    leg(0);
   }
   s_.deadline_ms = s_.t_ms + 3u * expect_ms + 10000u;
   s_.has_deadline = true;
@@ -666,7 +676,9 @@ void Robot::control(const Inputs& in, Outputs* out) {
     const float w_max = TURN_SPEED_MM_S / lw;
     const float alpha = 0.8f * ACCEL_LIMIT_MM_S2 / lw;
     const float w_prof = sqrtf(2.0f * alpha * fabsf(e_th));
-    u_t = signf(e_th) * (w_max < w_prof ? w_max : w_prof) * lw;
+    // sign(e) min(w_max, w_prof): (w_prof is 0 where e is)
+    const float w = w_max < w_prof ? w_max : w_prof;
+    u_t = (e_th < 0.0f ? -w : w) * lw;
   }
   const float a_dt = ACCEL_LIMIT_MM_S2 * DT;
   s.lp.u_sp = s.steer == STEER_LINE ? u_t : s.lp.u_sp + clampf(u_t - s.lp.u_sp, -a_dt, a_dt);
@@ -741,8 +753,8 @@ void Robot::control(const Inputs& in, Outputs* out) {
     settled = s.lp.settle_cnt >= SETTLE_STEPS;
   }
   // Line following: the line lost for LINE_LOST_MS aborts (line_lost); for turn_around that is
-  // the line's end, and no line at the run's first sample, or still the line after size_mm of
-  // travel, aborts (line_lost, line_end_not_found).
+  // the line's end, and no line at the run's first sample, or more than size_mm of travel
+  // before that end, aborts (line_lost, line_end_not_found).
   uint8_t lost = 0;  // the abort reason
   bool line_end = false;
   if (s.steer == STEER_LINE) {
@@ -751,7 +763,7 @@ void Robot::control(const Inputs& in, Outputs* out) {
       line_end = gone;
       if (s.tick_fresh && !seen) {
         lost = AB_LINE_LOST;
-      } else if (seen && odo_.travel() > static_cast<float>(s.run.size_mm)) {
+      } else if (odo_.travel() > static_cast<float>(s.run.size_mm)) {
         lost = AB_LINE_END_NOT_FOUND;
       }
     } else if (gone) {
