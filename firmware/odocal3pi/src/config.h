@@ -15,8 +15,9 @@
 #define ODOCAL_FIRMWARE_VERSION "0.1.0"
 
 // The OLED status display (about 1.8 KB of flash): 0 off (default), 1 on (`make -C firmware
-// DISPLAY=1`). With the pose-target procedure the image with the display exceeds the 26 KB
-// flash budget, so it is off unless asked for (docs/firmware.md).
+// DISPLAY=1`). Since the pose-target procedure the image with the display exceeds the 26 KB
+// flash budget (by 1.3 KB with the transitions), so it is off unless asked for
+// (docs/firmware.md).
 #ifndef ODOCAL_DISPLAY
 #define ODOCAL_DISPLAY 0
 #endif

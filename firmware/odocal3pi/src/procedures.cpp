@@ -789,8 +789,8 @@ void Robot::control(const Inputs& in, Outputs* out) {
   } else if (lost) {
     abort_run(lost);
   } else if (line_end) {
-    // turn_around: stop holding the heading it has now (from here along it), settle, then
-    // the half turn from that heading (part 2)
+    // turn_around: stop under heading hold on the heading it has now (along a line from
+    // here), settle, then the half turn from that heading (part 2)
     const float h = odo_.theta();
     s.h_target = h;
     straight(0.0f, cosf(h), sinf(h));

@@ -95,7 +95,7 @@ class Robot {
     uint8_t lines[N_SENSORS];      // rising edges per sensor in the fix
     // move and turn_around: `leg` counts the parts (0 the first turn, 1 the straight of
     // size_mm, 2 the final turn; a zero part is skipped; turn_around joins at part 2 with half a
-    // turn in its direction); each turn is by its angle from the heading it starts at
+    // turn in its direction); a turn's target is the heading held (h_target) plus its angle
     int16_t turn_cdeg, final_cdeg;
   };
 
