@@ -64,6 +64,9 @@ const std::map<int, std::vector<std::string>>& names() {
         "telemetry_period_ms", "start_on_button"}},
       {T_STOP, {}},
       {T_SET_ID, {"robot_id"}},
+      {T_MOVE,
+       {"run_id", "turn_cdeg", "distance_mm", "final_turn_cdeg", "speed_mm_s",
+        "telemetry_period_ms", "start_on_button"}},
       {T_HELLO,
        {"protocol_version", "firmware_version", "robot_id", "edition", "state", "params_version",
         "wheel_radius_left_um", "wheel_radius_right_um", "half_wheelbase_um",
@@ -406,8 +409,11 @@ TEST(payload_rules_match_msgspec) {
   CHECK_EQ(decode_payload_bytes({0x94, 0x04, 0x01, 0x01, 0x00}, &m), FS_BAD_PAYLOAD);
   CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x00, 0x00, 0x00}, &m),
            FS_BAD_PAYLOAD);  // laps 0
-  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x04, 0x00, 0x01}, &m),
-           FS_BAD_PAYLOAD);  // procedure 4
+  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x06, 0x00, 0x01}, &m),
+           FS_BAD_PAYLOAD);  // procedure 6
+  CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x05, 0x00, 0x01}, &m),
+           FS_OK);  // procedure 5 decodes (the robot refuses it: bad argument)
+  CHECK_EQ(m.v[RUN_PROCEDURE], PROC_MOVE);
   CHECK_EQ(decode_payload_bytes({0x96, 0x04, 0x01, 0x01, 0x03, 0x00, 0x01}, &m), FS_OK);
   CHECK_EQ(m.v[RUN_PROCEDURE], PROC_UMBMARK_TARGET);
   // a robot message with a 4-element sensors array is rejected

@@ -8,6 +8,7 @@ namespace odocal {
 namespace {
 
 const float HALF_PI_F = 1.57079632679490f;
+const float PI_F = 3.14159265358979f;
 const float DT = CONTROL_PERIOD_MS / 1000.0f;
 const float NO_SLOW = 1e9f;  // slow_from of a leg without a slow stretch
 
@@ -19,8 +20,6 @@ T* opaque(T* p) {
   asm("" : "+r"(p));
   return p;
 }
-
-float signf(float v) { return v > 0.0f ? 1.0f : (v < 0.0f ? -1.0f : 0.0f); }
 
 }  // namespace
 
@@ -191,6 +190,7 @@ void Robot::handle(const Message& m) {
       params_set(m);
       break;
     case T_RUN:
+    case T_MOVE:
       run_request(m);
       break;
     case T_STOP: {
@@ -256,23 +256,37 @@ void Robot::run_request(const Message& m) {
     }
     return;
   }
-  // laps only for the squares; the pose target must lie within the first leg
-  const int32_t proc = m.v[RUN_PROCEDURE];
-  if ((proc < PROC_UMBMARK && m.v[RUN_LAPS] != 1) ||
-      (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM)) {
-    send_reply(T_REJECT, m.seq, RJ_BAD_ARGUMENT);
-    return;
+  // A Move is a run of procedure 5 (a Run may not ask for it); one lap of a line run (the
+  // circuit, the strip: turn_around ignores laps); the pose target must lie within leg 1.
+  const bool mv = m.type == T_MOVE;
+  uint8_t proc = PROC_MOVE;
+  if (!mv) {
+    proc = static_cast<uint8_t>(m.v[RUN_PROCEDURE]);
+    if (proc == PROC_MOVE || (proc <= PROC_LINEAR && m.v[RUN_LAPS] != 1) ||
+        (proc == PROC_UMBMARK_TARGET && m.v[RUN_SIZE] < TARGET_MIN_SIDE_MM)) {
+      send_reply(T_REJECT, m.seq, RJ_BAD_ARGUMENT);
+      return;
+    }
   }
   send_reply(T_ACCEPT, m.seq, m.v[RUN_ID]);
   memset(&s_.run, 0, sizeof(s_.run));
   rc.run_id = m.u(RUN_ID);
-  rc.procedure = static_cast<uint8_t>(m.v[RUN_PROCEDURE]);
-  rc.direction = static_cast<uint8_t>(m.v[RUN_DIRECTION]);
-  rc.laps = static_cast<uint8_t>(m.v[RUN_LAPS]);
-  rc.speed_mm_s = static_cast<uint16_t>(m.v[RUN_SPEED]);
-  rc.size_mm = static_cast<uint16_t>(m.v[RUN_SIZE]);
+  rc.procedure = proc;
+  rc.speed_mm_s = static_cast<uint16_t>(m.v[RUN_SPEED]);  // (MV_SPEED: the same field)
   rc.telemetry_period_ms = static_cast<uint16_t>(m.v[RUN_TELEMETRY_PERIOD]);
   rc.start_on_button = static_cast<uint8_t>(m.v[RUN_START_ON_BUTTON]);
+  if (mv) {
+    rc.turn_cdeg = static_cast<int16_t>(m.v[MV_TURN]);
+    rc.size_mm = static_cast<uint16_t>(m.v[MV_DISTANCE]);
+    rc.final_cdeg = static_cast<int16_t>(m.v[MV_FINAL_TURN]);
+    rc.telemetry_period_ms = static_cast<uint16_t>(m.v[MV_TELEMETRY_PERIOD]);
+    rc.start_on_button = static_cast<uint8_t>(m.v[MV_START_ON_BUTTON]);
+  } else {
+    rc.direction = static_cast<uint8_t>(m.v[RUN_DIRECTION]);
+    rc.laps = static_cast<uint8_t>(m.v[RUN_LAPS]);
+    rc.size_mm = static_cast<uint16_t>(m.v[RUN_SIZE]);
+    rc.final_cdeg = rc.direction == DIR_CCW ? 18000 : -18000;  // turn_around's half turn
+  }
   s_.display_dirty = true;
   if (rc.start_on_button) {
     s_.mode = ST_WAITING_BUTTON;
@@ -302,24 +316,38 @@ void Robot::start() {
   // Timeout: three times the expected duration plus 10 s (as simswarm.firmware), in integer
   // milliseconds: UMBmark laps x (4 sides at v + 4 quarter turns of L = 42.7 mm at 40 mm/s
   // (6.707 s) + 8 s of stops); a line run (its length + 400 mm of leads) at v, the circuit's
-  // length taken as (2 + pi) x size (two straights and an arc of radius at most `size`).
+  // length taken as (2 + pi) x size (two straights and an arc of radius at most `size`);
+  // turn_around size_mm at v, its half turn (3.354 s) and 6 s; a move its turns at 40 mm/s
+  // (0.18631 ms per centidegree), its straight at v and 2 s per part.
   const uint32_t v = r.speed_mm_s > 1 ? r.speed_mm_s : 1;
   const uint32_t size = r.size_mm;
   uint32_t expect_ms;
-  if (r.procedure >= PROC_UMBMARK) {
+  if (r.procedure <= PROC_LINEAR || r.procedure == PROC_TURN_AROUND) {  // line following
+    const uint32_t length_um = r.procedure == PROC_CIRCUIT ? size * 51416u / 10u : size * 1000u;
+    uint32_t lead_um = 400000u, turn_ms = 0;
+    if (r.procedure == PROC_TURN_AROUND) {
+      lead_um = 0;
+      turn_ms = 3354u + 6000u;
+    }
+    expect_ms = (length_um + lead_um) / v + turn_ms;
+    s_.uses_ticks = r.procedure <= PROC_LINEAR;  // turn_around crosses ticks without events
+    s_.steer = STEER_LINE;
+    s_.vmode = V_CRUISE;
+    s_.check = CHECK_NONE;
+  } else if (r.procedure == PROC_MOVE) {
+    const int16_t t = r.turn_cdeg, f = r.final_cdeg;
+    uint32_t e = 1000u * size / v;
+    if (size) e += 2000u;
+    if (t) e += 2000u + static_cast<uint32_t>(t < 0 ? -t : t) * 12210u / 65536u;
+    if (f) e += 2000u + static_cast<uint32_t>(f < 0 ? -f : f) * 12210u / 65536u;
+    expect_ms = e;
+    s_.h_target = 0.0f;  // the straight holds it (unless the first turn sets another)
+  } else {
     expect_ms = r.laps * (4000u * size / v + 6707u + 8000u);
     if (r.procedure == PROC_UMBMARK_TARGET) {  // the slow stretch of leg 1 and the search
       expect_ms += (size - 180u + 750u) * 1000u / 30u + 2000u;
     }
-    s_.uses_ticks = false;
     leg(0);
-  } else {
-    const uint32_t length_um = r.procedure == PROC_CIRCUIT ? size * 51416u / 10u : size * 1000u;
-    expect_ms = (length_um + 400000u) / v;
-    s_.uses_ticks = true;
-    s_.steer = STEER_LINE;
-    s_.vmode = V_CRUISE;
-    s_.check = CHECK_NONE;
   }
   s_.deadline_ms = s_.t_ms + 3u * expect_ms + 10000u;
   s_.has_deadline = true;
@@ -327,6 +355,7 @@ void Robot::start() {
   s_.telem_next = s_.t_ms + s_.telem_period;
   s_.display_dirty = true;
   send_event(EV_RUN_START, 0);
+  if (r.procedure == PROC_MOVE) next_part();
 }
 
 void Robot::idle() {
@@ -365,15 +394,10 @@ void Robot::leg(uint8_t k) {
   const float sgn = sign_dir();
   const uint8_t a = k % 4;
   r.leg = k;
-  s_.leg_x0 = (a == 1 || a == 2) ? side : 0.0f;
-  s_.leg_y0 = a >= 2 ? sgn * side : 0.0f;
-  s_.leg_dx = dir_x[a];
-  s_.leg_dy = sgn * dir_y[a];
-  s_.leg_len = side;
   s_.h_target = sgn * HALF_PI_F * k;
-  s_.steer = STEER_HEADING;
-  s_.vmode = V_LEG;
-  s_.check = CHECK_LEG;
+  straight(side, dir_x[a], sgn * dir_y[a]);
+  s_.leg_x0 = (a == 1 || a == 2) ? side : 0.0f;  // from the corner, not from the odometry
+  s_.leg_y0 = a >= 2 ? sgn * side : 0.0f;
   if (r.procedure == PROC_UMBMARK_TARGET && k == 0) record_fix(FIX_START, TARGET_SLOW_FROM_MM);
 }
 
@@ -407,6 +431,9 @@ void Robot::on_settled() {
     case THEN_SEARCH:
       search();
       break;
+    case THEN_PART:
+      next_part();
+      break;
     default:
       break;
   }
@@ -424,19 +451,52 @@ void Robot::record_fix(int8_t fix, float slow_from) {
   s_.slow_from = fix >= 0 ? slow_from : NO_SLOW;
 }
 
+// A straight leg of `len` mm from where the odometry says the robot is, along the unit vector
+// (dx, dy), holding the heading h_target; the trapezoid ends at its end (control()).
+void Robot::straight(float len, float dx, float dy) {
+  s_.leg_x0 = odo_.x();
+  s_.leg_y0 = odo_.y();
+  s_.leg_dx = dx;
+  s_.leg_dy = dy;
+  s_.leg_len = len;
+  s_.steer = STEER_HEADING;
+  s_.vmode = V_LEG;
+  s_.check = CHECK_LEG;
+}
+
 // The end fix: forward along the start heading (the odometry's +x) from where the odometry
 // says the robot is, at the target speed, for at most SEARCH_MAX_MM.
 void Robot::search() {
   s_.run.searching = true;
-  s_.leg_x0 = odo_.x();
-  s_.leg_y0 = odo_.y();
-  s_.leg_dx = 1.0f;
-  s_.leg_dy = 0.0f;
-  s_.leg_len = SEARCH_MAX_MM;
-  s_.steer = STEER_HEADING;
-  s_.vmode = V_LEG;
-  s_.check = CHECK_LEG;
+  straight(SEARCH_MAX_MM, 1.0f, 0.0f);
   record_fix(FIX_END, 0.0f);
+}
+
+// ------------------------------------------------------------------- move and turn_around
+// The next part of a move (leg 0 the first turn, 1 the straight, 2 the final turn; a zero part
+// is skipped), each ending in a settle that calls this again; after the last, the Result.
+// Headings are targets in the odometry frame, as a UMBmark's corners are: each turn is by its
+// angle from the heading the robot held (h_target: 0 at the start; turn_around: the heading at
+// the line's end, where it joins at part 2 with half a turn in its direction), and the straight
+// runs from the move's start along the first turn's heading. So a part's small error is taken
+// out by the next one, not carried.
+void Robot::next_part() {
+  RunCtx& r = *opaque(&s_.run);
+  int16_t cdeg;
+  for (;;) {
+    const uint8_t k = r.leg++;
+    if (k == 1) {
+      if (!r.size_mm) continue;
+      const float h = s_.h_target;
+      straight(static_cast<float>(r.size_mm), cosf(h), sinf(h));
+      s_.leg_x0 = s_.leg_y0 = 0.0f;
+      return;
+    }
+    if (k > 2) return finish();
+    cdeg = k ? r.final_cdeg : r.turn_cdeg;
+    if (cdeg) break;
+  }
+  turn_to(s_.h_target + static_cast<float>(cdeg) * (PI_F / 18000.0f));
 }
 
 // Rising edges of the sensors in `mask` (bit j = DN(j+1)): one Crossing each, sent at once.
@@ -616,7 +676,9 @@ void Robot::control(const Inputs& in, Outputs* out) {
     const float w_max = TURN_SPEED_MM_S / lw;
     const float alpha = 0.8f * ACCEL_LIMIT_MM_S2 / lw;
     const float w_prof = sqrtf(2.0f * alpha * fabsf(e_th));
-    u_t = signf(e_th) * (w_max < w_prof ? w_max : w_prof) * lw;
+    // sign(e) min(w_max, w_prof): (w_prof is 0 where e is)
+    const float w = w_max < w_prof ? w_max : w_prof;
+    u_t = (e_th < 0.0f ? -w : w) * lw;
   }
   const float a_dt = ACCEL_LIMIT_MM_S2 * DT;
   s.lp.u_sp = s.steer == STEER_LINE ? u_t : s.lp.u_sp + clampf(u_t - s.lp.u_sp, -a_dt, a_dt);
@@ -660,7 +722,6 @@ void Robot::control(const Inputs& in, Outputs* out) {
       if (tick[k]) s.tick_low[k] = false;
       if (r <= TICK_FALL) s.tick_low[k] = true;
     }
-    s.tick_fresh = false;
   }
   uint8_t xmask = 0;  // the pose fix: rising edges of all five sensors, the tick rule
   if (s.xing_on && s.leg_len - rem_leg >= s.slow_from) {
@@ -691,8 +752,25 @@ void Robot::control(const Inputs& in, Outputs* out) {
     s.lp.settle_cnt = still ? s.lp.settle_cnt + 1 : 0;
     settled = s.lp.settle_cnt >= SETTLE_STEPS;
   }
-  bool lost = false;
-  if (s.steer == STEER_LINE) lost = s.t_ms - s.last_seen_ms >= LINE_LOST_MS;
+  // Line following: the line lost for LINE_LOST_MS aborts (line_lost); for turn_around that is
+  // the line's end, and no line at the run's first sample, or more than size_mm of travel
+  // before that end, aborts (line_lost, line_end_not_found).
+  uint8_t lost = 0;  // the abort reason
+  bool line_end = false;
+  if (s.steer == STEER_LINE) {
+    const bool gone = s.t_ms - s.last_seen_ms >= LINE_LOST_MS;
+    if (s.run.procedure == PROC_TURN_AROUND) {
+      line_end = gone;
+      if (s.tick_fresh && !seen) {
+        lost = AB_LINE_LOST;
+      } else if (odo_.travel() > static_cast<float>(s.run.size_mm)) {
+        lost = AB_LINE_END_NOT_FOUND;
+      }
+    } else if (gone) {
+      lost = AB_LINE_LOST;
+    }
+  }
+  s.tick_fresh = false;
   if (in.battery_mv != BATTERY_UNKNOWN && in.battery_mv < BATTERY_MIN_MV) {
     if (s.lp.battery_low_ms < BATTERY_LOW_MS) s.lp.battery_low_ms += CONTROL_PERIOD_MS;
   } else {
@@ -709,7 +787,15 @@ void Robot::control(const Inputs& in, Outputs* out) {
   if (s.has_deadline && s.t_ms >= s.deadline_ms) {
     abort_run(AB_TIMEOUT);
   } else if (lost) {
-    abort_run(AB_LINE_LOST);
+    abort_run(lost);
+  } else if (line_end) {
+    // turn_around: stop under heading hold on the heading it has now (along a line from
+    // here), settle, then the half turn from that heading (part 2)
+    const float h = odo_.theta();
+    s.h_target = h;
+    straight(0.0f, cosf(h), sinf(h));
+    s.run.leg = 2;
+    settle(THEN_PART, STEER_HEADING);
   } else if (s.lp.battery_low_ms >= BATTERY_LOW_MS) {
     abort_run(AB_POWER);
   } else if (leg_done && s.check == CHECK_LEG) {  // (a complete end fix has stopped it)
@@ -717,12 +803,16 @@ void Robot::control(const Inputs& in, Outputs* out) {
       abort_run(AB_TARGET_NOT_FOUND);
     } else {
       record_fix(-1, NO_SLOW);
-      settle(THEN_TURN, STEER_HEADING);
+      settle(s.run.procedure == PROC_MOVE ? THEN_PART : THEN_TURN, STEER_HEADING);
     }
   } else if (turn_done) {
-    const bool last = s.run.leg >= 4 * s.run.laps - 1;
-    const uint8_t at_end = s.run.procedure == PROC_UMBMARK_TARGET ? THEN_SEARCH : THEN_FINISH;
-    settle(last ? at_end : static_cast<uint8_t>(THEN_LEG), STEER_NONE);
+    uint8_t then = THEN_PART;  // move, turn_around
+    if (s.run.procedure < PROC_TURN_AROUND) {
+      const bool last = s.run.leg >= 4 * s.run.laps - 1;
+      const uint8_t at_end = s.run.procedure == PROC_UMBMARK_TARGET ? THEN_SEARCH : THEN_FINISH;
+      then = last ? at_end : static_cast<uint8_t>(THEN_LEG);
+    }
+    settle(then, STEER_NONE);
   } else if (settled) {
     on_settled();
   }
