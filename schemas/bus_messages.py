@@ -328,8 +328,9 @@ class Measurement(BusMessage, **_tag("Measurement", 1)):
     position of the axle centre; ``theta_deg``: end heading minus the nominal start heading,
     wrapped to (−180, 180], CCW positive (degrees, as an angle gauge reads them).
     ``run_id``: the bus run id of the measured run. ``source``: ``simulator`` (ground truth
-    plus ruler noise) or ``operator``. ``sd_xy_mm``/``sd_theta_deg``: the measurement's standard
-    deviation per axis, if known.
+    plus ruler noise), ``operator`` (a person's ruler), or ``line_target`` (the robot's own
+    pose fixes on the hands-off station's pose target, ``umbmark_target``).
+    ``sd_xy_mm``/``sd_theta_deg``: the measurement's standard deviation per axis, if known.
     """
 
     robot_id: RunId
@@ -337,7 +338,7 @@ class Measurement(BusMessage, **_tag("Measurement", 1)):
     x_mm: EndOffsetMM
     y_mm: EndOffsetMM
     theta_deg: HeadingDeg
-    source: Literal["simulator", "operator"]
+    source: Literal["simulator", "operator", "line_target"]
     sd_xy_mm: float | None = None
     sd_theta_deg: float | None = None
     note: str = ""

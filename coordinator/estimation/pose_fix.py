@@ -161,7 +161,9 @@ class PoseFix:
     ``pose`` (x, y, θ) mm, mm, rad; ``covariance`` (3, 3); ``reference_counts`` the encoder
     counts (left, right) of the reference sample (the first crossing's); ``wheel_scale`` the
     fitted :math:`g_l, g_r`; ``residuals`` (N,) normalised crossing residuals; ``chi2``,
-    ``dof``, ``p_value`` the goodness of fit.
+    ``dof``, ``p_value`` the goodness of fit; ``full_covariance`` (5, 5) of
+    :math:`(x, y, \theta, g_l, g_r)` (the wheel scales are correlated with the pose: a line
+    fixes them together).
     """
 
     pose: FloatArray
@@ -172,6 +174,7 @@ class PoseFix:
     chi2: float
     dof: int
     p_value: float
+    full_covariance: FloatArray | None = None
 
     def position_sd_mm(self) -> float:
         """RMS position uncertainty :math:`\\sqrt{\\sigma_x^2 + \\sigma_y^2}`."""
@@ -385,6 +388,7 @@ def fix_pose(
         chi2=chi2,
         dof=dof,
         p_value=p_value,
+        full_covariance=cov[:5, :5].copy(),
     )
 
 

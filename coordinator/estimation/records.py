@@ -62,11 +62,14 @@ from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
+from numpy.typing import NDArray
 from scipy import stats
 
+from odocal.coordinator.estimation.target_legs import TargetLegs, Triple
 from odocal.schemas.params import STANDARD_COUNTS_PER_REV, RobotParams, datasheet
 
 Direction = Literal["ccw", "cw"]
+FloatArray = NDArray[np.float64]
 PARAM_NAMES: tuple[str, str, str] = (
     "wheel_radius_left_mm",
     "wheel_radius_right_mm",
@@ -221,6 +224,19 @@ class UmbmarkRun(msgspec.Struct, **_FROZEN):
         ``Result`` message's pose, rotated for ``cw``), or ``None`` for the nominal end pose
         (the origin, facing the start heading, or ∓90° without the final turn). The error the
         estimators use is measured − odometry (Borenstein's :math:`x_{abs} - x_{calc}`).
+    source
+        Who measured the end pose: ``operator`` (a ruler and an angle gauge: the
+        :class:`NoiseModel`'s ``ruler_sd_mm``, ``angle_gauge_sd_rad``), ``simulator``, or
+        ``line_target`` (the robot's own pose fixes,
+        :mod:`odocal.coordinator.estimation.line_target`).
+    covariance
+        The measurement's own covariance of (``x_mm``, ``y_mm``, ``theta_deg``), same frame
+        (mm², mm·°, °²), or ``None`` for the ruler model.
+    legs
+        A ``line_target`` run's partial legs (run frame,
+        :mod:`odocal.coordinator.estimation.target_legs`): the joint estimator re-evaluates
+        the measured error at its dimensions instead of using ``x_mm``, ``y_mm``,
+        ``theta_deg`` (those are at the measuring drive's scales).
     """
 
     direction: Direction
@@ -235,6 +251,17 @@ class UmbmarkRun(msgspec.Struct, **_FROZEN):
     odometry_y_mm: float | None = None
     odometry_theta_deg: float | None = None
     run_id: str = ""
+    source: Literal["operator", "simulator", "line_target"] = "operator"
+    covariance: tuple[Triple, Triple, Triple] | None = None
+    legs: TargetLegs | None = None
+
+    @property
+    def error_covariance(self) -> FloatArray | None:
+        """The measurement's covariance in the units of :attr:`error` (mm, mm, rad), or None."""
+        if self.covariance is None:
+            return None
+        d = np.diag([1.0, 1.0, math.pi / 180.0])
+        return d @ np.asarray(self.covariance, dtype=float) @ d
 
     @property
     def nominal_end_heading_rad(self) -> float:
