@@ -43,7 +43,9 @@ Linear run, one residual: :math:`r = \tfrac12(d_l + d_r) - D_{strip}\kappa` (or
 UMBmark run, three residuals: measured end-pose error minus the exact forward model
 (:func:`odocal.coordinator.estimation.umbmark.end_pose_error`, θ wrapped), with the propagated
 process noise plus measurement noise as covariance (:func:`~odocal.coordinator.estimation.umbmark.
-end_pose_covariance`).
+end_pose_covariance`); a line-target run's measured error is re-evaluated at p with its partial
+legs, its covariance that of the path between its two fixes
+(:mod:`odocal.coordinator.estimation.joint_umbmark`; data type ``line_target``).
 
 Solution and uncertainty
 ------------------------
@@ -70,7 +72,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize, stats
 
-from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation.joint_umbmark import LineTargetBlock, UmbmarkBlock
 from odocal.coordinator.estimation.numerics import central_jacobian, relative_steps
 from odocal.coordinator.estimation.records import (
     DimensionEstimate,
@@ -81,7 +83,6 @@ from odocal.coordinator.estimation.records import (
     make_estimate,
 )
 from odocal.coordinator.estimation.seed import seed_estimate
-from odocal.schemas import kinematics
 
 FloatArray = NDArray[np.float64]
 Scale = Literal["auto", "model", "chi2", "groups"]
@@ -195,48 +196,6 @@ class _Linears:
         return v[:, None, None]
 
 
-class _Umbmarks:
-    """UMBmark residuals; runs with the same design share one forward-model evaluation."""
-
-    name = "umbmark"
-
-    def __init__(self, campaign: RobotRuns, noise: NoiseModel):
-        runs = campaign.umbmarks
-        self.n = len(runs)
-        self.noise = noise
-        self.obs = np.array([r.error for r in runs], dtype=float).reshape(-1, 3)
-        keys: dict[tuple, int] = {}
-        self.group = np.array(
-            [
-                keys.setdefault(
-                    (
-                        r.direction,
-                        r.nominal.dimensions(),
-                        r.nominal.counts_per_rev,
-                        r.laps,
-                        r.side_mm,
-                        r.final_turn,
-                    ),
-                    len(keys),
-                )
-                for r in runs
-            ],
-            dtype=int,
-        )
-        first = {g: i for i, g in reversed(list(enumerate(self.group)))}
-        self.designs = [runs[first[g]] for g in range(len(keys))]
-
-    def residuals(self, p: FloatArray) -> FloatArray:
-        pred = np.stack([umbmark.end_pose_error(p, r) for r in self.designs], axis=1)  # (m, g, 3)
-        res = self.obs - pred[:, self.group]
-        res[..., 2] = kinematics.wrap_angle(res[..., 2])
-        return res
-
-    def covariance(self, p: FloatArray) -> FloatArray:
-        cov = np.array([umbmark.end_pose_covariance(p, r, self.noise) for r in self.designs])
-        return cov[self.group]
-
-
 class JointProblem:
     """The whitened least-squares problem of one campaign (also used for the bound).
 
@@ -251,7 +210,8 @@ class JointProblem:
             for b in (
                 _Circuits(campaign, self.noise),
                 _Linears(campaign, self.noise),
-                _Umbmarks(campaign, self.noise),
+                UmbmarkBlock(campaign, self.noise),
+                LineTargetBlock(campaign, self.noise),
             )
             if b.n
         ]

@@ -63,7 +63,7 @@ from odocal.coordinator.estimation import poses
 from odocal.coordinator.estimation.numerics import central_jacobian
 from odocal.coordinator.estimation.pose_fix import CrossingNoise, PoseFix, PoseFixError, fix_pose
 from odocal.coordinator.estimation.records import NoiseModel, UmbmarkRun
-from odocal.coordinator.estimation.target_legs import TargetLegs
+from odocal.coordinator.estimation.target_legs import TargetLegs, between_covariance
 from odocal.coordinator.estimation.umbmark import end_pose_error
 from odocal.schemas import bus, kinematics
 from odocal.schemas import serial_protocol as sp
@@ -308,19 +308,12 @@ def _legs(r: bus.RunResult, params: RobotParams, fixes: list[PoseFix]) -> Target
             f"fix {tail.tolist()} counts (each must be forward)",
         )
     p0, p1 = fixes[0].pose, fixes[1].pose
-    jac = central_jacobian(
-        lambda z: poses.between(z[:, :3], z[:, 3:]),
-        np.concatenate([p0, p1]),
-        [1e-4, 1e-4, 1e-7] * 2,
-        batched=True,
-    )
-    c6 = np.zeros((6, 6))
-    c6[:3, :3], c6[3:, 3:] = fixes[0].covariance, fixes[1].covariance
+    cov = between_covariance(p0, fixes[0].covariance, p1, fixes[1].covariance)
     return TargetLegs(
         start_leg=(float(a0[0]), float(a0[1])),
         search_leg=(float(a1[0]), float(a1[1])),
         between=tuple(float(v) for v in poses.between(p0, p1)),  # type: ignore[arg-type]
-        between_cov=_tuple33(jac @ c6 @ jac.T),
+        between_cov=_tuple33(cov),
         counts_per_rev=params.counts_per_rev,
     )
 

@@ -35,6 +35,14 @@ Linear run
 UMBmark run
     The firmware's counts (:func:`odocal.coordinator.estimation.umbmark.firmware_counts`), slip on
     every segment, scrub after every turn, the exact end pose, plus ruler and angle-gauge noise.
+Line-target UMBmark run (:func:`umbmark_target_run`)
+    The same square with leg 1 split at the start fix (``START_LEG_MM`` of nominal odometry) and
+    the search leg appended (from the end of the square to the end fix, the same distance less
+    the expected ε's x); each fix is the true pose there plus N(0, ``fix_cov``); the record
+    carries the legs (:class:`~odocal.coordinator.estimation.target_legs.TargetLegs`) and, as
+    its stand-alone value, ε at the true radii times (1 + N(0, ``scale_sd``²)) per wheel (the
+    measuring drive's fitted scales), with the covariance of the fixes and of those scales
+    (not the legs' slip, which only the stand-alone value would feel).
 """
 
 from __future__ import annotations
@@ -45,7 +53,8 @@ import msgspec
 import numpy as np
 from numpy.typing import ArrayLike
 
-from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation import poses, target_legs, umbmark
+from odocal.coordinator.estimation.numerics import central_jacobian
 from odocal.coordinator.estimation.records import (
     CampaignDesign,
     CircuitRun,
@@ -64,6 +73,11 @@ from odocal.schemas.params import RobotParams
 
 #: Default distance of the tick sensors ahead of the axle (the scenario's ``forward_offset_mm``).
 SENSOR_OFFSET_MM = 38.0
+#: Axle travel from S to the start fix's first crossing (first leading edge 270.5 mm less the
+#: sensors' 38 mm lead), and a typical pose fix's covariance (target frame; the simulator's
+#: fixes: x 0.25 mm, y 0.75 mm, θ 0.25°).
+START_LEG_MM = 232.5
+TYPICAL_FIX_COV = np.diag([0.25**2, 0.75**2, math.radians(0.25) ** 2])
 
 
 def _counts(
@@ -220,6 +234,84 @@ def umbmark_run(
         x_mm=float(end[0]),
         y_mm=float(end[1]),
         theta_deg=math.degrees(float(kinematics.wrap_angle(end[2] + run.nominal_end_heading_rad))),
+    )
+
+
+def umbmark_target_run(
+    rng: np.random.Generator,
+    truth: ArrayLike,
+    direction: Direction,
+    *,
+    nominal: RobotParams | None = None,
+    laps: int = 1,
+    side_mm: float = 500.0,
+    noise: NoiseModel | None = None,
+    fix_cov: ArrayLike = TYPICAL_FIX_COV,
+    scale_sd: float = 0.0018,
+    run_id: str = "",
+) -> UmbmarkRun:
+    """One synthetic line-target UMBmark run (module docstring), track frame."""
+    nominal = nominal or default_nominal()
+    noise = noise or NoiseModel()
+    dims = np.asarray(truth, dtype=float)
+    design = UmbmarkRun(direction=direction, nominal=nominal, x_mm=0.0, y_mm=0.0, theta_deg=0.0,
+                        laps=laps, side_mm=side_mm, run_id=run_id)  # fmt: skip
+    k = 2 * math.pi * np.array(nominal.dimensions()[:2]) / nominal.counts_per_rev
+    ahead = umbmark.end_pose_error(dims, design)
+    x_ahead = ahead[1] if direction == "cw" else ahead[0]  # the track frame's start heading
+    a0 = np.floor(START_LEG_MM / k + rng.uniform(0, 1, 2))
+    a1 = np.floor((START_LEG_MM - x_ahead) / k + rng.uniform(0, 1, 2))
+    if (a1 <= 0).any():
+        raise ValueError(f"umbmark_target_run: the square ends {x_ahead:.0f} mm ahead, past the fix")
+    el, er, turn = umbmark.firmware_counts(design)
+    left = np.concatenate([[a0[0], el[0] - a0[0]], el[1:], [a1[0]]])
+    right = np.concatenate([[a0[1], er[0] - a0[1]], er[1:], [a1[1]]])
+    var = umbmark.noise_variances(dims, design, noise)
+    var = np.concatenate([var[:1] * a0.mean() / el[0], var[:1] * (1 - a0.mean() / el[0]),
+                          var[1:], var[:1] * a1.mean() / el[0]])  # fmt: skip
+    z = rng.standard_normal(var.shape) * np.sqrt(var)
+    c = nominal.counts_per_rev
+    k_true = 2 * math.pi * dims[:2] / c
+    for j in (1, -1):  # the fixes' reference samples: one count's quantisation per wheel
+        z[j, :2] += k_true * (rng.uniform(0, 1, 2) - 0.5) * math.sqrt(12 * noise.quantisation_var)
+    ends = [umbmark.path_end_pose(dims, left[:j], right[:j], c, 0.0, z[:j]) for j in (1, len(left))]
+    fixes = [e + rng.multivariate_normal(np.zeros(3), fix_cov) for e in ends]
+    legs = target_legs.TargetLegs(
+        start_leg=(float(a0[0]), float(a0[1])),
+        search_leg=(float(a1[0]), float(a1[1])),
+        between=tuple(float(v) for v in poses.between(fixes[0], fixes[1])),  # type: ignore[arg-type]
+        between_cov=_tuple33(target_legs.between_covariance(fixes[0], fix_cov, fixes[1], fix_cov)),
+        counts_per_rev=c,
+    )
+    return _target_record(
+        design, legs, dims * np.array([*(1 + scale_sd * rng.standard_normal(2)), 1]), scale_sd
+    )
+
+
+def _tuple33(a: np.ndarray) -> tuple:
+    return tuple(tuple(float(v) for v in row) for row in a)
+
+
+def _target_record(
+    design: UmbmarkRun, legs: target_legs.TargetLegs, drive: np.ndarray, scale_sd: float
+) -> UmbmarkRun:
+    """The record: ε at the drive's dimensions, its covariance (fixes and scales), track frame."""
+    eps = target_legs.measured_error(drive, legs)
+    jac = central_jacobian(lambda d: target_legs.measured_error(d, legs), drive, 1e-6, batched=True)
+    scale = np.diag([(scale_sd * drive[0]) ** 2, (scale_sd * drive[1]) ** 2, 0.0])
+    cov = target_legs.error_covariance(drive, legs) + jac @ scale @ jac.T
+    rot = np.diag([1.0, 1.0, 180 / math.pi])
+    if design.direction == "cw":  # run frame → track frame
+        eps = np.array([-eps[1], eps[0], eps[2]])
+        rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 180 / math.pi]])
+    return msgspec.structs.replace(
+        design,
+        x_mm=float(eps[0]),
+        y_mm=float(eps[1]),
+        theta_deg=math.degrees(float(eps[2])),
+        source="line_target",
+        covariance=_tuple33(rot @ cov @ rot.T),
+        legs=legs,
     )
 
 

@@ -102,6 +102,25 @@ def measured_error(
     return np.concatenate([eps[..., :2], kinematics.wrap_angle(eps[..., 2:])], axis=-1)
 
 
+def between_covariance(
+    start: ArrayLike, start_cov: ArrayLike, end: ArrayLike, end_cov: ArrayLike
+) -> FloatArray:
+    r"""Covariance (3 × 3) of :math:`M = F_0^{-1} \oplus F_1` from two independent poses
+    (``(3,)`` each, covariances ``(3, 3)``): with :math:`u = R(-\theta_0)(p_1 - p_0)`,
+    :math:`\partial M/\partial F_1 = \mathrm{diag}(R(-\theta_0), 1)` and
+    :math:`\partial M/\partial F_0 = -[[R(-\theta_0), -Su], [0, 1]]`, S the 90° rotation."""
+    p0, p1 = np.asarray(start, float), np.asarray(end, float)
+    c, s = math.cos(p0[2]), math.sin(p0[2])
+    rot = np.array([[c, s], [-s, c]])  # R(-θ0)
+    u = rot @ (p1[:2] - p0[:2])
+    j1 = np.eye(3)
+    j1[:2, :2] = rot
+    j0 = -np.eye(3)
+    j0[:2, :2] = -rot
+    j0[:2, 2] = [u[1], -u[0]]
+    return j0 @ np.asarray(start_cov, float) @ j0.T + j1 @ np.asarray(end_cov, float) @ j1.T
+
+
 def between_jacobian(dims: ArrayLike, legs: TargetLegs) -> FloatArray:
     r""":math:`\partial\epsilon / \partial M` (3 × 3) at dimensions ``dims`` ``(3,)``:
     composition is affine in M's position and rotates it by :math:`A_0`'s heading; M's

@@ -79,6 +79,45 @@ def n_turns(run: UmbmarkRun) -> int:
     return 4 * run.laps - (0 if run.final_turn else 1)
 
 
+def path_end_pose(
+    dims: ArrayLike,
+    counts_left: ArrayLike,
+    counts_right: ArrayLike,
+    counts_per_rev: float,
+    start_heading_rad: float,
+    noise_inputs: ArrayLike | None = None,
+    steps: int = 1,
+) -> FloatArray:
+    """True end pose ``(..., 3)`` (from the origin at ``start_heading_rad``) of segments driven
+    with the given encoder counts at constant ratio each, for true ``dims`` ``(..., 3)``.
+
+    ``noise_inputs`` ``(..., n_segments, 3)``: extra left/right wheel travel (mm) and extra
+    heading (rad, a rotation on the spot after the segment). ``steps``: arc steps per segment
+    (1 is exact; more only checks that).
+    """
+    d = np.asarray(dims, dtype=float)
+    el, er = np.asarray(counts_left, dtype=float), np.asarray(counts_right, dtype=float)
+    rl, rr, L = d[..., 0, None], d[..., 1, None], d[..., 2, None]
+    dl = 2 * np.pi * rl * el / counts_per_rev  # (..., n)
+    dr = 2 * np.pi * rr * er / counts_per_rev
+    dl, dr = np.broadcast_arrays(dl, dr)
+    eps = np.zeros(dl.shape)
+    if noise_inputs is not None:
+        z = np.asarray(noise_inputs, dtype=float)
+        dl, dr, eps = dl + z[..., 0], dr + z[..., 1], eps + z[..., 2]
+        dl, dr, eps = np.broadcast_arrays(dl, dr, eps)
+    n = dl.shape[-1]
+    # each segment: `steps` equal sub-steps, then a pure rotation by eps (d_l = -L eps, d_r = L eps)
+    Lb = np.broadcast_to(L, dl.shape)
+    sub_l = np.repeat(dl / steps, steps, axis=-1).reshape(*dl.shape[:-1], n, steps)
+    sub_r = np.repeat(dr / steps, steps, axis=-1).reshape(*dr.shape[:-1], n, steps)
+    all_l = np.concatenate([sub_l, (-Lb * eps)[..., None]], axis=-1).reshape(*dl.shape[:-1], -1)
+    all_r = np.concatenate([sub_r, (Lb * eps)[..., None]], axis=-1).reshape(*dr.shape[:-1], -1)
+    start = np.zeros(dl.shape[:-1] + (3,))
+    start[..., 2] = start_heading_rad
+    return kinematics.integrate_arcs(start, all_l, all_r, d[..., 2])[..., -1, :]
+
+
 def end_pose_error(
     dims: ArrayLike, run: UmbmarkRun, noise_inputs: ArrayLike | None = None, steps: int = 1
 ) -> FloatArray:
@@ -96,29 +135,10 @@ def end_pose_error(
     steps
         Arc steps per segment (1 is exact; more only checks that).
     """
-    d = np.asarray(dims, dtype=float)
     el, er, _ = firmware_counts(run)
-    c = run.nominal.counts_per_rev
-    rl, rr, L = d[..., 0, None], d[..., 1, None], d[..., 2, None]
-    dl = 2 * np.pi * rl * el / c  # (..., n)
-    dr = 2 * np.pi * rr * er / c
-    dl, dr = np.broadcast_arrays(dl, dr)
-    eps = np.zeros(dl.shape)
-    if noise_inputs is not None:
-        z = np.asarray(noise_inputs, dtype=float)
-        dl, dr, eps = dl + z[..., 0], dr + z[..., 1], eps + z[..., 2]
-        dl, dr, eps = np.broadcast_arrays(dl, dr, eps)
-    n = dl.shape[-1]
-    # each segment: `steps` equal sub-steps, then a pure rotation by eps (d_l = -L eps, d_r = L eps)
-    Lb = np.broadcast_to(L, dl.shape)
-    sub_l = np.repeat(dl / steps, steps, axis=-1).reshape(*dl.shape[:-1], n, steps)
-    sub_r = np.repeat(dr / steps, steps, axis=-1).reshape(*dr.shape[:-1], n, steps)
-    all_l = np.concatenate([sub_l, (-Lb * eps)[..., None]], axis=-1).reshape(*dl.shape[:-1], -1)
-    all_r = np.concatenate([sub_r, (Lb * eps)[..., None]], axis=-1).reshape(*dr.shape[:-1], -1)
     th0 = start_heading(run.direction)
-    start = np.zeros(dl.shape[:-1] + (3,))
-    start[..., 2] = th0
-    end = kinematics.integrate_arcs(start, all_l, all_r, d[..., 2])[..., -1, :]
+    c = run.nominal.counts_per_rev
+    end = path_end_pose(dims, el, er, c, th0, noise_inputs, steps)
     th_nom = th0 + direction_sign(run.direction) * (np.pi / 2) * n_turns(run)
     return np.stack(
         [end[..., 0], end[..., 1], kinematics.wrap_angle(end[..., 2] - th_nom)], axis=-1
