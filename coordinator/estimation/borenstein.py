@@ -81,11 +81,13 @@ from odocal.coordinator.estimation.numerics import central_jacobian
 from odocal.coordinator.estimation.records import (
     DimensionEstimate,
     LinearRun,
+    NoiseModel,
     UmbmarkRun,
     make_estimate,
 )
 from odocal.coordinator.estimation.umbmark import (
     UmbmarkSummary,
+    centroid_weights,
     end_points_by_direction,
     end_pose_error,
     n_turns,
@@ -263,6 +265,7 @@ def borenstein_correction(
     refine: bool = True,
     mean_radius_factor: float = 1.0,
     mean_radius_factor_se: float = 0.0,
+    noise: NoiseModel | None = None,
 ) -> BorensteinResult:
     """Borenstein & Feng's UMBmark correction (see the module docstring).
 
@@ -282,17 +285,28 @@ def borenstein_correction(
         formulas (removes their second-order bias; the uncertainty is propagated the same way).
     mean_radius_factor, mean_radius_factor_se
         m = true mean radius / nominal mean radius (Borenstein: 1) and its standard error.
+    noise
+        The stated noise model of the centroids' weights (:func:`~odocal.coordinator.
+        estimation.umbmark.centroid_weights`: each run weighted by its process and measurement
+        covariance, equal weights unless a run states its own, e.g. a line-target run).
     """
     runs = list(runs)
     design = _common_design(runs)
     points = {k: canonical(v, k) for k, v in end_points_by_direction(runs).items()}
     if len(points["cw"]) == 0 or len(points["ccw"]) == 0:
         raise ValueError("borenstein_correction: needs CW and CCW runs")
-    centroids = np.concatenate([points["cw"].mean(axis=0), points["ccw"].mean(axis=0)])
+    weights = {
+        k: _canonical_weights(centroid_weights([r for r in runs if r.direction == k], noise), k)
+        for k in ("cw", "ccw")
+    }
+    centroids = np.concatenate(
+        [np.einsum("nij,nj->i", weights[k], points[k]) for k in ("cw", "ccw")]
+    )
     model = _SquareCorrection(design, method, mean_radius_factor)
     f, dfdc = model.solve_refined(centroids) if refine else model.solve_first_order(centroids)
     dims = model.dimensions(f)
-    cov, nus = _delta_method_covariance(model.dimensions_jacobian(f) @ dfdc, points)
+    gmat = model.dimensions_jacobian(f) @ dfdc
+    cov, nus = _delta_method_covariance(gmat, points, weights, centroids)
     scale = dims / mean_radius_factor
     cov = cov + np.outer(scale, scale) * mean_radius_factor_se**2
     est = _umbmark_estimate(model, f, cov, nus, runs, refine)
@@ -360,20 +374,34 @@ def _common_design(runs: list[UmbmarkRun]) -> UmbmarkRun:
     return ref
 
 
+def _canonical_weights(weights: FloatArray, direction: str) -> FloatArray:
+    """Track-frame centroid weights in the canonical frame (cw: rotated by −90°)."""
+    if direction == "ccw":
+        return weights
+    rot = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    return rot @ weights @ rot.T
+
+
 def _delta_method_covariance(
-    gmat: FloatArray, points: dict[str, FloatArray]
+    gmat: FloatArray,
+    points: dict[str, FloatArray],
+    weights: dict[str, FloatArray],
+    centroids: FloatArray,
 ) -> tuple[FloatArray, tuple[float, float, float]]:
-    r"""Covariance of the parameters, :math:`\sum_k G_k S_k G_k^T / n_k` over the two
-    directions (``gmat`` = G, 3 × 6, cw columns first), and each parameter's
-    Welch–Satterthwaite degrees of freedom."""
+    r"""Covariance of the parameters, :math:`\sum_k \sum_i (G_k A_{ki}) S_k (G_k A_{ki})^T`
+    over the two directions (``gmat`` = G, 3 × 6, cw columns first; :math:`A_{ki}` the
+    centroid weights, :math:`S_k` the scatter about the centroid, n − 1 in the denominator;
+    :math:`G_k S_k G_k^T / n_k` for equal weights), and each parameter's Welch–Satterthwaite
+    degrees of freedom."""
     cov = np.zeros((3, 3))
     parts = []
     for k, sl in (("cw", slice(0, 3)), ("ccw", slice(3, 6))):
         pts = points[k]
         n = len(pts)
-        s = np.cov(pts.T, ddof=1) if n >= 2 else np.full((3, 3), np.nan)
-        gk = gmat[:, sl]
-        ck = gk @ s @ gk.T / n
+        dev = pts - centroids[sl]
+        s = dev.T @ dev / (n - 1) if n >= 2 else np.full((3, 3), np.nan)
+        ga = np.einsum("pj,njk->npk", gmat[:, sl], weights[k])
+        ck = np.einsum("npj,jk,nqk->pq", ga, s, ga)
         cov += ck
         parts.append((np.diag(ck), n))
     nus = []

@@ -58,10 +58,10 @@ def estimate_all(
         out["seed"] = seed_estimate(campaign.circuits).estimate
     dirs = {u.direction for u in campaign.umbmarks}
     if dirs == {"cw", "ccw"} and len(campaign.umbmarks) >= 4:
-        kw = {}
+        kw: dict = {"noise": noise}
         if campaign.linears:
             m, se = borenstein.mean_radius_factor_from_linear(campaign.linears)
-            kw = {"mean_radius_factor": m, "mean_radius_factor_se": se}
+            kw |= {"mean_radius_factor": m, "mean_radius_factor_se": se}
         out["umbmark"] = borenstein.borenstein_correction(list(campaign.umbmarks), **kw).estimate
     if campaign.circuits or campaign.linears:
         out["joint"] = joint_estimate(campaign, noise=noise)

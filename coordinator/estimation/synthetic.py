@@ -262,7 +262,7 @@ def umbmark_target_run(
     a0 = np.floor(START_LEG_MM / k + rng.uniform(0, 1, 2))
     a1 = np.floor((START_LEG_MM - x_ahead) / k + rng.uniform(0, 1, 2))
     if (a1 <= 0).any():
-        raise ValueError(f"umbmark_target_run: the square ends {x_ahead:.0f} mm ahead, past the fix")
+        raise ValueError(f"umbmark_target_run: the square ends {x_ahead:.0f} mm ahead of S")
     el, er, turn = umbmark.firmware_counts(design)
     left = np.concatenate([[a0[0], el[0] - a0[0]], el[1:], [a1[0]]])
     right = np.concatenate([[a0[1], er[0] - a0[1]], er[1:], [a1[1]]])

@@ -208,6 +208,37 @@ def end_points_by_direction(runs: Sequence[UmbmarkRun]) -> dict[str, FloatArray]
     return out
 
 
+def measurement_covariance(run: UmbmarkRun, noise: NoiseModel) -> FloatArray:
+    """The covariance (3 × 3; mm, rad; track frame) of a run's measured end pose: its own
+    (a line-target run's) or the ruler and angle gauge of ``noise``."""
+    if run.error_covariance is not None:
+        return run.error_covariance
+    return np.diag([noise.ruler_sd_mm**2, noise.ruler_sd_mm**2, noise.angle_gauge_sd_rad**2])
+
+
+def centroid_weights(runs: Sequence[UmbmarkRun], noise: NoiseModel | None = None) -> FloatArray:
+    r"""Weights ``(n, 3, 3)`` of the generalised least-squares mean of the end points of runs
+    of one direction, :math:`ar e = \sum_i A_i e_i`: :math:`A_i = (\sum_j V_j^{-1})^{-1}
+    V_i^{-1}` with :math:`V_i = P + C_i`, P the process noise of the run's design at its
+    nominal dimensions (:func:`end_pose_covariance` without the measurement) and
+    :math:`C_i` its measurement's (:func:`measurement_covariance`). Equal weights
+    :math:`I/n` when no run states its own covariance (every :math:`V_i` alike)."""
+    n = len(runs)
+    if all(r.covariance is None for r in runs):
+        return np.broadcast_to(np.eye(3) / max(n, 1), (n, 3, 3)).copy()
+    noise = noise or NoiseModel()
+    process = msgspec.structs.replace(noise, ruler_sd_mm=0.0, angle_gauge_sd_rad=0.0)
+    cache: dict[tuple, FloatArray] = {}
+    info = []
+    for r in runs:
+        key = (r.direction, r.nominal.dimensions(), r.laps, r.side_mm, r.final_turn)
+        if key not in cache:
+            cache[key] = end_pose_covariance(r.nominal.dimensions(), r, process)
+        info.append(np.linalg.inv(cache[key] + measurement_covariance(r, noise)))
+    total = np.linalg.inv(np.sum(info, axis=0))
+    return np.array([total @ w for w in info])
+
+
 def summarize(runs: Sequence[UmbmarkRun]) -> UmbmarkSummary:
     """Centroids, r_cw, r_ccw and E_max,syst of UMBmark runs (nan for a missing direction)."""
     g = end_points_by_direction(runs)
