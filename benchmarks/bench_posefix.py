@@ -147,3 +147,77 @@ def run(quick: bool) -> list[Figure]:
                 Figure("failures", "draws", [float(r["failures"])], params, **low),  # type: ignore[arg-type]
             ]
     return figures
+
+
+# ---------------------------------------------------------------- the UMBmark error from it
+
+
+def line_target_trial(n: int, laps: int, seed: int) -> dict[str, list]:
+    """``n`` simulated robots, one ``umbmark_target`` run each (ccw and cw alternating): the
+    line-target ε against the truth (:mod:`benchmarks.target_runs`), per truth definition."""
+    from benchmarks import target_runs
+    from odocal.coordinator.estimation.line_target import LineTargetError, line_target_measurement
+
+    fl = target_runs.fleet(n, seed)
+    runs = target_runs.target_runs(fl, [i % 2 for i in range(n)], laps=laps, run_id=1)
+    out: dict[str, list] = {"relative": [], "absolute": [], "sd": [], "stop": [], "failed": []}
+    for r in runs:
+        if r is None:
+            out["failed"].append("aborted")
+            continue
+        try:
+            m = line_target_measurement(r.result)
+        except LineTargetError as exc:
+            out["failed"].append(exc.fix_kind or exc.kind)
+            continue
+        got = np.array([m.x_mm, m.y_mm, m.theta_deg])
+        for key, t in (("relative", r.relative_error), ("absolute", r.true_error)):
+            e = got - np.array([t[0], t[1], math.degrees(t[2])])
+            out[key].append((e, float(e @ np.linalg.solve(m.cov, e))))
+        out["sd"].append(np.sqrt(np.diag(m.cov)))
+        out["stop"].append(math.degrees(r.true_error[2] - r.relative_error[2]))
+    return out
+
+
+@benchmark("linetarget", "UMBmark error ε from the pose target's two fixes against the truth")
+def run_line_target(quick: bool) -> list[Figure]:
+    """Figures per laps and truth (``relative``: Borenstein's x_abs − x_calc, what the
+    measurement estimates; ``absolute``: the simulator's x_abs): position / x / y / heading
+    RMS, worst, 95 % coverage (χ²₃ ≤ 7.81), the stated sd (median), the odometry's stop error
+    at the search start (RMS heading) and the runs that gave no measurement."""
+    low = {"higher_is_better": False}
+    figures = []
+    for laps, n in ((1, 20), (2, 10)) if quick else ((1, 200), (2, 100)):
+        r = line_target_trial(n, laps, seed=12)
+        for key in ("relative", "absolute"):
+            e = np.array([x[0] for x in r[key]])
+            d2 = np.array([x[1] for x in r[key]])
+            p = {"laps": laps, "robots": n, "truth": key}
+            pos = np.hypot(e[:, 0], e[:, 1])
+            figures += [
+                Figure("position_rms_mm", "mm", [float(np.sqrt(np.mean(pos**2)))], p, **low),
+                Figure("x_rms_mm", "mm", [float(np.sqrt(np.mean(e[:, 0] ** 2)))], p, **low),
+                Figure("y_rms_mm", "mm", [float(np.sqrt(np.mean(e[:, 1] ** 2)))], p, **low),
+                Figure("heading_rms_deg", "deg", [float(np.sqrt(np.mean(e[:, 2] ** 2)))], p, **low),
+                Figure("position_worst_mm", "mm", [float(pos.max())], p, **low),
+                Figure("heading_worst_deg", "deg", [float(np.abs(e[:, 2]).max())], p, **low),
+                Figure("coverage95", "fraction", [float(np.mean(d2 <= 7.815))], p),
+            ]
+        p = {"laps": laps, "robots": n}
+        sd = np.median(np.array(r["sd"]), axis=0)
+        stop = float(np.sqrt(np.mean(np.square(r["stop"]))))
+        figures += [
+            Figure("stated_sd_x_mm", "mm", [float(sd[0])], p, **low),
+            Figure("stated_sd_y_mm", "mm", [float(sd[1])], p, **low),
+            Figure("stated_sd_theta_deg", "deg", [float(sd[2])], p, **low),
+            Figure("stop_heading_rms_deg", "deg", [stop], p, **low),
+            Figure(
+                "no_measurement",
+                "runs",
+                [float(len(r["failed"]))],
+                p,
+                **low,
+                note=", ".join(sorted(set(r["failed"]))),
+            ),  # fmt: skip
+        ]
+    return figures
