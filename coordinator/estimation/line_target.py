@@ -99,7 +99,8 @@ class LineTargetMeasurement:
     °²) its covariance, the sum of ``cov_fixes`` (both fixes, their wheel scales included) and
     ``cov_drive`` (the legs' slip and quantisation). ``start_fix``, ``end_fix`` the two
     :class:`PoseFix`\ es (target frame). ``rest_pose`` (x, y, θ rad; target frame) where the
-    robot stands after the run (the end fix carried forward by the counts after it).
+    robot stands after the run (the end fix carried forward by the counts after it at the end
+    fix's wheel scales), ``rest_cov`` its covariance (mm², mm·rad, rad²).
     ``legs`` what the joint estimator's exact model needs; ``drive_scale`` ḡ and
     ``drive_scale_cov`` the measuring drive's wheel scales; ``params`` those in force.
     """
@@ -113,6 +114,7 @@ class LineTargetMeasurement:
     start_fix: PoseFix
     end_fix: PoseFix
     rest_pose: tuple[float, float, float]
+    rest_cov: FloatArray
     legs: TargetLegs
     drive_scale: FloatArray
     drive_scale_cov: FloatArray
@@ -184,7 +186,9 @@ def line_target_measurement(
     fixes = [_fix(result, f, target, params, off, noise) for f in (0, 1)]
     legs = _legs(result, params, fixes)
     g, g_cov = _drive_scale(fixes)
-    eps, cov_fixes, cov_drive = _error(legs, params, fixes, g, drive_noise or NoiseModel())
+    drive_noise = drive_noise or NoiseModel()
+    eps, cov_fixes, cov_drive = _error(legs, params, fixes, g, drive_noise)
+    rest, rest_cov = _rest_pose(result, params, fixes[1], drive_noise)
     scale = np.diag([1.0, 1.0, DEG])
     return LineTargetMeasurement(
         x_mm=float(eps[0]),
@@ -195,7 +199,8 @@ def line_target_measurement(
         cov_drive=scale @ cov_drive @ scale,
         start_fix=fixes[0],
         end_fix=fixes[1],
-        rest_pose=_rest_pose(result, params, fixes[1], g),
+        rest_pose=rest,
+        rest_cov=rest_cov,
         legs=legs,
         drive_scale=g,
         drive_scale_cov=g_cov,
@@ -373,11 +378,26 @@ def _error(
 
 
 def _rest_pose(
-    r: bus.RunResult, params: RobotParams, end_fix: PoseFix, g: FloatArray
-) -> tuple[float, float, float]:
-    """The end fix carried forward by the counts after its reference sample (at ḡ)."""
-    k = g * _mm_per_count(params)
+    r: bus.RunResult,
+    params: RobotParams,
+    end_fix: PoseFix,
+    drive_noise: NoiseModel,
+) -> tuple[tuple[float, float, float], FloatArray]:
+    """The end fix carried forward by the counts after its reference sample at the fix's own
+    wheel scales, and its covariance (mm, rad) from the fix's 5 × 5 and the tail's slip."""
+    k, L = _mm_per_count(params), params.half_wheelbase_mm
     tail = np.array([r.counts_end_left, r.counts_end_right], float) - end_fix.reference_counts
-    after = poses.arc(k[0] * tail[0], k[1] * tail[1], params.half_wheelbase_mm)
-    rest = poses.compose(end_fix.pose, after)
-    return (float(rest[0]), float(rest[1]), float(math.remainder(rest[2], 2 * math.pi)))
+
+    def rest(z: FloatArray) -> FloatArray:
+        d = z[:, 3:5] * k * tail + z[:, 5:7]
+        return poses.compose(z[:, :3], poses.arc(d[:, 0], d[:, 1], L))
+
+    z0 = np.concatenate([end_fix.pose, end_fix.wheel_scale, np.zeros(2)])
+    jac = central_jacobian(rest, z0, [1e-4, 1e-4, 1e-7, 1e-7, 1e-7, 1e-4, 1e-4], batched=True)
+    c7 = np.zeros((7, 7))
+    c7[:5, :5] = _full(end_fix)
+    c7[5:, 5:] = np.diag(
+        drive_noise.slip_var_per_mm * np.abs(k * tail) + LEG_QUANTISATION_VAR * k**2
+    )
+    x, y, th = rest(z0[None])[0]
+    return (float(x), float(y), float(math.remainder(th, 2 * math.pi))), jac @ c7 @ jac.T

@@ -89,7 +89,7 @@ def test_the_rest_pose_is_where_the_robot_stands(simulated) -> None:
     fleet, runs, measured = simulated
     station = fleet.tracks[TRACK_OF_PROCEDURE[sp.Procedure.UMBMARK_TARGET]]
     assert isinstance(station, Station)
-    errs = []
+    errs, m2 = [], []
     for r, m in zip(runs, measured, strict=True):
         end = [
             e
@@ -101,9 +101,12 @@ def test_the_rest_pose_is_where_the_robot_stands(simulated) -> None:
         truth = fleet.placements.run_frame(r.robot, np.array(end[-1].pose))  # fmt: skip
         truth[:2] /= station.target.scale  # the target's design units
         e = np.array(m.rest_pose) - truth
-        errs.append([math.hypot(e[0], e[1]), math.degrees(math.remainder(e[2], 2 * math.pi))])
+        e[2] = math.remainder(e[2], 2 * math.pi)
+        errs.append([math.hypot(e[0], e[1]), math.degrees(e[2])])
+        m2.append(float(e @ np.linalg.solve(m.rest_cov, e)))
     errs = np.array(errs)
     assert np.sqrt(np.mean(errs[:, 0] ** 2)) < 1.5 and np.sqrt(np.mean(errs[:, 1] ** 2)) < 0.5
+    assert np.mean(np.array(m2) <= CHI2_3_95) >= 0.85
 
 
 def test_the_predicted_error_is_the_simulated_one_without_noise(simulated) -> None:
