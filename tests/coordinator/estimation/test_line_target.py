@@ -8,8 +8,8 @@ pose when its last turn had settled, in the frame of its true start pose; the me
 estimates Borenstein's :math:`x_{abs} - x_{calc}` (the odometry at the search's start, within
 ≈ 0.1 mm and 0.3° of its nominal end), ``TargetRun.relative_error``. Measured (seed 12):
 position RMS 1.6 mm (x 0.35, y 1.6: the fixes' heading errors swing the ≈ 230 mm legs back to
-S), heading RMS 0.42°, 29 of 30 inside the 95 % region; against :math:`x_{abs}` itself the same
-to 0.01 mm and 0.005°.
+S), heading RMS 0.42°, 29 of 30 inside the 95 % region; scored against :math:`x_{abs}`
+itself the RMS are the same to 0.01 mm and 0.005°.
 """
 
 from __future__ import annotations
@@ -78,6 +78,8 @@ def test_the_line_target_error_recovers_the_simulated_truth(simulated) -> None:
 def test_the_measuring_drive_scale_is_the_robots_wheels(simulated) -> None:
     """ḡ from the two fixes: the true radius over the datasheet's, to ≈ 0.2 % per wheel."""
     _, runs, measured = simulated
+    for m in measured:  # the pose block of each fix's 5 × 5 is its pose covariance
+        np.testing.assert_array_equal(m.end_fix.full_covariance[:3, :3], m.end_fix.covariance)
     g = np.array([m.drive_scale for m in measured])
     true = np.array([r.true_dims[:2] for r in runs]) / 16.0
     z = (g - true) / np.array([np.sqrt(np.diag(m.drive_scale_cov)) for m in measured])
