@@ -22,7 +22,6 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
-import numpy as np
 from numpy.typing import ArrayLike
 
 from odocal.coordinator.estimation.line_target import LineTargetError, line_target_measurement
@@ -34,11 +33,9 @@ from odocal.coordinator.estimation.records import (
     SegmentCounts,
     UmbmarkRun,
 )
+from odocal.coordinator.estimation.target_legs import track_rotation
 from odocal.schemas import bus
 from odocal.schemas.station import PoseTarget
-
-#: Run frame → track frame for a cw run (a rotation by +90°), on (x, y, θ).
-_CW_TO_TRACK = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 class RunDataError(ValueError):
@@ -133,7 +130,7 @@ def umbmark_target_run(
     already relative to it). Raises :class:`LineTargetError` when the fixes give nothing."""
     m = line_target_measurement(r, offsets=offsets, target=target, noise=crossing_noise)
     x, y = measurement_to_track_frame(r.direction, m.x_mm, m.y_mm)
-    rot = _CW_TO_TRACK if r.direction == "cw" else np.eye(3)
+    rot = track_rotation(r.direction)
     cov = rot @ m.cov @ rot.T
     return UmbmarkRun(
         direction=r.direction,

@@ -36,8 +36,6 @@ from odocal.coordinator.estimation.records import NoiseModel, RobotRuns, Umbmark
 from odocal.schemas import kinematics
 
 FloatArray = NDArray[np.float64]
-#: Run frame → track frame of a cw run (rotation by +90°) on (x, y, θ).
-CW_TO_TRACK = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _design_key(r: UmbmarkRun) -> tuple:
@@ -92,7 +90,7 @@ class UmbmarkBlock:
 
 def to_track_frame(run: UmbmarkRun, eps: FloatArray) -> FloatArray:
     """Run-frame errors ``(..., 3)`` of ``run`` in its track frame (cw: rotated by +90°)."""
-    return eps @ CW_TO_TRACK.T if run.direction == "cw" else eps
+    return eps @ target_legs.track_rotation(run.direction).T
 
 
 class LineTargetBlock:
@@ -124,7 +122,7 @@ class LineTargetBlock:
         for r in self.runs:
             legs = r.legs
             assert legs is not None
-            rot = CW_TO_TRACK if r.direction == "cw" else np.eye(3)
+            rot = target_legs.track_rotation(r.direction)
             meas = rot @ target_legs.error_covariance(p, legs) @ rot.T
             out.append(meas + target_process_covariance(p, r, self.noise))
         return np.array(out).reshape(-1, 3, 3)

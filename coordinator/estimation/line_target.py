@@ -333,12 +333,19 @@ def _full(f: PoseFix) -> FloatArray:
     return f.full_covariance
 
 
-def _drive_scale(fixes: list[PoseFix]) -> tuple[FloatArray, FloatArray]:
-    r""":math:`\bar g = W \sum_k \Sigma_k^{-1} g_k`, :math:`W = (\sum_k \Sigma_k^{-1})^{-1}`."""
+def _scale_weights(fixes: list[PoseFix]) -> list[FloatArray]:
+    r"""The matrices :math:`W\Sigma_k^{-1}`, :math:`W = (\sum_k \Sigma_k^{-1})^{-1}`, of the
+    wheel scales' inverse-variance mean :math:`\bar g = \sum_k W\Sigma_k^{-1} g_k`."""
     info = [np.linalg.inv(_full(f)[3:, 3:]) for f in fixes]
     w = np.linalg.inv(info[0] + info[1])
-    g = w @ (info[0] @ fixes[0].wheel_scale + info[1] @ fixes[1].wheel_scale)
-    return g, w
+    return [w @ m for m in info]
+
+
+def _drive_scale(fixes: list[PoseFix]) -> tuple[FloatArray, FloatArray]:
+    """ḡ and its covariance W."""
+    weights = _scale_weights(fixes)
+    g = weights[0] @ fixes[0].wheel_scale + weights[1] @ fixes[1].wheel_scale
+    return g, weights[0] @ _full(fixes[0])[3:, 3:]
 
 
 def _error(
@@ -354,8 +361,7 @@ def _error(
     start leg (l, r) and of the search leg (l, r), mm."""
     k, L = _mm_per_count(params), params.half_wheelbase_mm
     a = legs.leg_counts()  # (2 legs, 2 wheels)
-    info = [np.linalg.inv(_full(f)[3:, 3:]) for f in fixes]
-    weights = [np.linalg.inv(info[0] + info[1]) @ m for m in info]
+    weights = _scale_weights(fixes)
 
     def eps(z: FloatArray) -> FloatArray:
         gbar = z[:, 3:5] @ weights[0].T + z[:, 8:10] @ weights[1].T

@@ -300,10 +300,9 @@ def _target_record(
     jac = central_jacobian(lambda d: target_legs.measured_error(d, legs), drive, 1e-6, batched=True)
     scale = np.diag([(scale_sd * drive[0]) ** 2, (scale_sd * drive[1]) ** 2, 0.0])
     cov = target_legs.error_covariance(drive, legs) + jac @ scale @ jac.T
-    rot = np.diag([1.0, 1.0, 180 / math.pi])
-    if design.direction == "cw":  # run frame → track frame
-        eps = np.array([-eps[1], eps[0], eps[2]])
-        rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 180 / math.pi]])
+    track = target_legs.track_rotation(design.direction)  # run frame → track frame
+    eps = track @ eps
+    rot = np.diag([1.0, 1.0, 180 / math.pi]) @ track
     return msgspec.structs.replace(
         design,
         x_mm=float(eps[0]),

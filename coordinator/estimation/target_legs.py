@@ -47,6 +47,15 @@ from odocal.schemas.params import STANDARD_COUNTS_PER_REV
 FloatArray = NDArray[np.float64]
 Pair = tuple[float, float]
 Triple = tuple[float, float, float]
+#: Run frame → the square's track frame of a cw run (a rotation by +90°) on (x, y, θ); a ccw
+#: run's frames coincide (:mod:`odocal.coordinator.estimation.inputs`).
+CW_TO_TRACK = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def track_rotation(direction: str) -> FloatArray:
+    """The (3, 3) rotation taking run-frame (x, y, θ) of a run in ``direction`` to its track
+    frame (row vectors: ``e @ R.T``; covariances ``R C Rᵀ``)."""
+    return CW_TO_TRACK if direction == "cw" else np.eye(3)
 
 
 class TargetLegs(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
