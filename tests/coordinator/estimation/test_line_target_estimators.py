@@ -42,26 +42,34 @@ def _campaigns(rng: np.random.Generator, truth: np.ndarray) -> dict[str, RobotRu
 
 
 def test_joint_with_line_target_umbmarks_is_as_good_as_with_a_ruler() -> None:
-    """40 robots: L's RMS error with line-target UMBmarks within 20 % of the ruler's (both well
-    below the circuits' alone), radii alike; 95 % intervals cover; the line-target block's χ²
-    is its degrees of freedom (the covariance is the scatter). Measured: L RMS 24 / 32 / 39 µm
-    (line target / ruler / circuits only), radii 5 µm each, χ²/ν 1.00."""
+    """40 robots, the same circuits with either kind of UMBmark: the stated standard error of L
+    with line-target UMBmarks within 10 % of the ruler's (both well below the circuits'
+    alone), the radii's within 5 %; the errors scatter as stated, intervals cover, and the
+    line-target block's χ² is its degrees of freedom. Measured: se R_l / R_r / L 4.7 / 4.7 /
+    31.5 µm (line target), 4.7 / 4.7 / 30.6 (ruler), 4.9 / 4.9 / 46.9 (circuits); RMS error
+    of L 35 / 28 / 48 µm (40 robots: ± 11 %); χ²/ν 1.01."""
     rng = np.random.default_rng(5)
     err: dict[str, list] = {"line_target": [], "ruler": [], "circuit": []}
+    se: dict[str, list] = {k: [] for k in err}
     covers, chi2 = [], []
     for _ in range(40):
         truth = _robot(rng)
         for name, camp in _campaigns(rng, truth).items():
             e = joint_estimate(camp)
             err[name].append(np.array(e.values) - truth)
+            se[name].append(e.se)
             if name == "line_target":
                 covers.append(e.covers(tuple(truth)))
                 chi2.append(e.info["chi2_stated_line_target"] / e.info["dof_line_target"])
     rms = {k: np.sqrt(np.mean(np.square(v), axis=0)) * 1000 for k, v in err.items()}
-    print({k: v.round(1).tolist() for k, v in rms.items()}, np.mean(chi2))
-    assert rms["line_target"][2] < 1.2 * rms["ruler"][2] + 2.0
-    assert rms["line_target"][2] < 0.8 * rms["circuit"][2]
-    assert np.all(rms["line_target"][:2] < 1.2 * rms["ruler"][:2] + 0.5)
+    sd = {k: np.mean(v, axis=0) * 1000 for k, v in se.items()}
+    print({k: v.round(1).tolist() for k, v in rms.items()},
+          {k: v.round(1).tolist() for k, v in sd.items()}, np.mean(chi2))  # fmt: skip
+    assert sd["line_target"][2] < 1.1 * sd["ruler"][2]
+    assert np.all(sd["line_target"][:2] < 1.05 * sd["ruler"][:2])
+    assert sd["line_target"][2] < 0.8 * sd["circuit"][2]
+    ratio = rms["line_target"] / sd["line_target"]
+    assert np.all((ratio > 0.7) & (ratio < 1.35)), ratio
     assert np.all(np.mean(covers, axis=0) >= 0.85)
     assert np.mean(chi2) == pytest.approx(1.0, abs=0.12)
 
@@ -151,6 +159,7 @@ def test_simulated_robots_calibrate_as_well_from_the_target_as_from_a_ruler() ->
             if t is not None:
                 target[i].append(t)
     err: dict[str, list] = {"line_target": [], "ruler": [], "circuit": []}
+    se: dict[str, list] = {k: [] for k in err}
     covers = []
     for i in range(n):
         truth = np.array(fleet.truths[i].dimensions())
@@ -162,10 +171,14 @@ def test_simulated_robots_calibrate_as_well_from_the_target_as_from_a_ruler() ->
         for name, umb in runs.items():
             e = joint_estimate(RobotRuns(circuits=tuple(circuits[i]), umbmarks=umb))
             err[name].append(np.array(e.values) - truth)
+            se[name].append(e.se)
             if name == "line_target":
                 covers.append(e.covers(tuple(truth)))
     rms = {k: np.sqrt(np.mean(np.square(v), axis=0)) * 1000 for k, v in err.items()}
-    print({k: v.round(1).tolist() for k, v in rms.items()}, np.mean(covers, axis=0))
+    sd = {k: np.mean(v, axis=0) * 1000 for k, v in se.items()}
+    print({k: v.round(1).tolist() for k, v in rms.items()},
+          {k: v.round(1).tolist() for k, v in sd.items()}, np.mean(covers, axis=0))  # fmt: skip
+    assert sd["line_target"][2] < 1.15 * sd["ruler"][2]
     assert rms["line_target"][2] < 1.3 * rms["ruler"][2] + 3.0
     assert rms["line_target"][2] < 0.85 * rms["circuit"][2]
     assert np.all(rms["line_target"][:2] < 1.3 * rms["ruler"][:2] + 1.0)
