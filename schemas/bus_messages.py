@@ -343,9 +343,10 @@ class Measurement(BusMessage, **_tag("Measurement", 1)):
     ``run_id``: the bus run id of the measured run. ``source``: ``simulator`` (ground truth
     plus ruler noise; a hands-off simulator also reports, for each completed
     ``umbmark_target``, the noise-free truth of its classic UMBmark error in the run's true
-    start frame, with ``sd_xy_mm`` = ``sd_theta_deg`` = 0 and ``note`` ``truth``) or
-    ``operator``. ``sd_xy_mm``/``sd_theta_deg``: the measurement's standard deviation per
-    axis, if known.
+    start frame, with ``sd_xy_mm`` = ``sd_theta_deg`` = 0 and ``note`` ``truth``), ``operator``
+    (a person's ruler), or ``line_target`` (the robot's own pose fixes on the hands-off
+    station's pose target, ``umbmark_target``). ``sd_xy_mm``/``sd_theta_deg``: the
+    measurement's standard deviation per axis, if known.
     """
 
     robot_id: RunId
@@ -353,7 +354,7 @@ class Measurement(BusMessage, **_tag("Measurement", 1)):
     x_mm: EndOffsetMM
     y_mm: EndOffsetMM
     theta_deg: HeadingDeg
-    source: Literal["simulator", "operator"]
+    source: Literal["simulator", "operator", "line_target"]
     sd_xy_mm: float | None = None
     sd_theta_deg: float | None = None
     note: str = ""
