@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
+from odocal import __version__
 from odocal.agent import busclient as BC
 from odocal.agent import refusals
 from odocal.agent.assembly import EDITION, REJECT_CODE, run_request
@@ -30,7 +31,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("odocal.agent.bridge")
 
-AGENT_VERSION = "0.1.0"
+#: The agent's software version (its ``info``): the distribution's.
+AGENT_VERSION = __version__
 
 
 class CommandServer:

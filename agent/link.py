@@ -17,6 +17,10 @@
    ``on_disconnected`` and reopens the port every ``reconnect_interval_s`` until it comes back,
    then handshakes again and reports ``on_connected``.
 
+While it waits for a robot (the port does not open, or nothing answers the handshake) it says
+so, and why, at ``INFO`` at once and then every few seconds (:attr:`SerialLink.waiting`, a
+:class:`~odocal.agent.waiting.WaitNotice`), not at every retry.
+
 Callbacks run on the link thread and must not block on the link (no :meth:`request` from
 inside them: the thread that would read the reply is the one waiting).
 """
@@ -32,6 +36,7 @@ from dataclasses import dataclass, field
 
 import serial
 
+from odocal.agent.waiting import NO_HELLO, WaitNotice, open_failure
 from odocal.schemas import serial_protocol as sp
 
 log = logging.getLogger(__name__)
@@ -51,6 +56,10 @@ class LinkError(RuntimeError):
 
 class LinkDown(LinkError):
     """The link is not connected (or dropped while waiting)."""
+
+
+class NoHello(LinkDown):
+    """The port opened but nothing answered the handshake."""
 
 
 class RequestTimeout(LinkError):
@@ -161,6 +170,8 @@ class SerialLink:
         self.hello: sp.Hello | None = None
         self.last_error = ""
         self.stats = LinkStats()
+        #: what the link waits for and why, said at once and then every few seconds
+        self.waiting = WaitNotice(log, f"a robot on {url}")
         self.connected = threading.Event()
         self.stopped = threading.Event()  # the thread has ended (stop() or incompatible)
         self._stop = threading.Event()
@@ -307,6 +318,7 @@ class SerialLink:
                 except (serial.SerialException, OSError, ValueError) as exc:
                     self.last_error = f"cannot open {self.url}: {exc}"
                     log.debug(self.last_error)
+                    self.waiting.say(open_failure(exc))
                     self._stop.wait(self.reconnect_interval_s)
                     continue
                 try:
@@ -326,6 +338,8 @@ class SerialLink:
                     self.last_error = f"{self.url}: {exc}"
                     if self.connected.is_set():
                         log.warning("link lost: %s", self.last_error)
+                    elif not self._stop.is_set():
+                        self.waiting.say(NO_HELLO if isinstance(exc, NoHello) else str(exc))
                 finally:
                     self._drop_connection()
                 self._stop.wait(self.reconnect_interval_s)
@@ -382,7 +396,7 @@ class SerialLink:
                         )
             if self._stop.is_set():
                 raise LinkDown("stopping")
-        raise LinkDown(f"no Hello after {self.hello_attempts} HelloReq")
+        raise NoHello(f"no Hello after {self.hello_attempts} HelloReq")
 
     def _serve(self) -> None:
         hello = self._handshake()
@@ -390,6 +404,7 @@ class SerialLink:
         self.state = "connected"
         self.last_error = ""
         self.stats.connects += 1
+        self.waiting.clear()
         self.connected.set()
         log.info(
             "%s: robot %s, firmware %s, protocol %d",

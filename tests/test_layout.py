@@ -32,19 +32,37 @@ COORDINATOR_LAYERS = {
 }
 
 
+#: The top package's own files (its subpackages are the links to the folders above).
+TOP = ROOT / "src" / "odocal"
+
+
 def _sources() -> list[Path]:
-    files: list[Path] = []
+    files: list[Path] = sorted(TOP.glob("*.py"))
     for folder in PACKAGES.values():
         files += sorted((ROOT / folder).rglob("*.py"))
     return files
 
 
 def _module_name(path: Path) -> str:
-    rel = path.relative_to(ROOT).with_suffix("")
+    rel = path.relative_to(TOP if path.parent == TOP else ROOT).with_suffix("")
     parts = list(rel.parts)
     if parts[-1] == "__init__":
         parts.pop()
     return ".".join(["odocal", *parts])
+
+
+def test_the_top_package_links_every_folder_and_imports_no_subpackage() -> None:
+    for folder in PACKAGES.values():
+        link = TOP / folder
+        assert link.is_symlink() and link.resolve() == (ROOT / folder).resolve(), link
+    bad = [
+        f"{p.relative_to(ROOT)}:{line} {name}"
+        for p, tree in PARSED
+        if p.parent == TOP
+        for line, name in _imports(tree, _module_name(p))
+        if name != "odocal.__version__"
+    ]
+    assert not bad, bad
 
 
 def _imports(tree: ast.AST, module: str) -> list[tuple[int, str]]:

@@ -1,0 +1,80 @@
+"""What every odocal command line shares: ``--log-level``, ``--version``, one-line errors.
+
+``odocal-agent``, ``odocal-coordinator`` and ``odocal-sim`` build their parsers with
+:func:`command_parser`, so all three
+
+* take ``--log-level LEVEL`` (``debug``, ``info``, ``warning``, ``error``, in any case:
+  ``DEBUG`` and ``Info`` work too) before or after a subcommand:
+  ``odocal-coordinator --log-level debug status`` and ``odocal-coordinator status --log-level
+  debug`` mean the same (every subcommand's parser is a :class:`CommandParser`, whose own
+  ``--log-level`` leaves the program's default alone unless given);
+* print ``PROG VERSION`` on ``--version`` (:data:`odocal.__version__`);
+* report a usage error in one line, ``PROG: error: WHAT (see PROG --help)``, exit status 2;
+* log to stderr with one format, and route Python warnings (a library's ``RuntimeWarning``,
+  say) into that log as records of the ``py.warnings`` logger (:func:`configure_logging`),
+  never as bare ``file:line: Warning`` text.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from typing import NoReturn
+
+from odocal import __version__
+
+LEVELS = ("debug", "info", "warning", "error")
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def log_level(text: str) -> str:
+    """``--log-level``'s type: one of :data:`LEVELS`, whatever the case."""
+    level = text.strip().lower()
+    if level not in LEVELS:
+        raise argparse.ArgumentTypeError(
+            f"unknown level {text!r}: choose {', '.join(LEVELS)} (any case)"
+        )
+    return level
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An :class:`argparse.ArgumentParser` with one-line errors and ``--log-level``.
+
+    The option's default is :data:`argparse.SUPPRESS`: on a subcommand's parser a level given
+    there overrides the program's, and none leaves it (the program's default is set on the
+    top parser by :func:`command_parser`). Subparsers are of this class too
+    (``add_subparsers`` makes parsers of the parent's class), so ``--log-level`` is accepted
+    after any subcommand, nested ones included.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.add_argument(
+            "--log-level",
+            type=log_level,
+            default=argparse.SUPPRESS,
+            metavar="LEVEL",
+            help=f"logging level: {', '.join(LEVELS)} (any case; before or after a subcommand)",
+        )
+
+    def error(self, message: str) -> NoReturn:
+        """Exit 2 with one line: ``PROG: error: MESSAGE (see PROG --help)``."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def command_parser(prog: str, description: str, *, default_level: str) -> CommandParser:
+    """The top parser of one program: ``--log-level`` (default ``default_level``), ``--version``."""
+    parser = CommandParser(prog=prog, description=description)
+    parser.set_defaults(log_level=log_level(default_level))
+    parser.add_argument(
+        "--version", action="version", version=f"{prog} {__version__}", help="print the version"
+    )
+    return parser
+
+
+def configure_logging(level: str) -> None:
+    """Log records of ``level`` and above to stderr (:data:`LOG_FORMAT`), Python warnings among
+    them (``py.warnings``, at ``WARNING``)."""
+    logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr)
+    logging.captureWarnings(True)
