@@ -7,18 +7,23 @@ Subcommands: ``run-fleet`` (a campaign, on the bus or ``--sim``), ``status``, ``
 from __future__ import annotations
 
 import argparse
-import csv
-import json
-import logging
 import sys
 from pathlib import Path
 
 import zenoh
 
+from odocal import commandline
 from odocal.agent import zsession
 from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.recording.sinks import add_rerun_arguments
-from odocal.coordinator.results.export import FORMATS, export
+from odocal.coordinator.results.export import (
+    DEFAULT_CONTROLLER,
+    EXTENSIONS,
+    FORMATS,
+    check_controller,
+    export,
+    export_all,
+)
 from odocal.coordinator.store import Store, StoreError
 
 DEFAULT_OUT = "odocal-out"
@@ -33,6 +38,16 @@ def _store_arg(p: argparse.ArgumentParser) -> None:
         default=str(Path(DEFAULT_OUT) / "odocal.sqlite"),
         help="the campaign store (default: %(default)s)",
     )
+
+
+def _out_dir_arg(p, help: str, default: str | None = None) -> None:
+    """``--out-dir DIR`` (dest ``out``); ``--out``, its old spelling, still works, unlisted."""
+    p.add_argument("--out-dir", dest="out", metavar="DIR", default=default, help=help)
+    p.add_argument("--out", dest="out", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+
+def _fleet_arg(p) -> None:
+    p.add_argument("--fleet", default="default", help="fleet name (default: %(default)s)")
 
 
 def _run_fleet_parser(sub) -> None:
@@ -60,23 +75,35 @@ def _run_fleet_parser(sub) -> None:
     g.add_argument(
         "--sim",
         metavar="SCENARIO|N",
-        help="start a simulated fleet on loopback (a scenario file, or N default robots)",
+        help="start a simulated fleet on loopback: a scenario file, a packaged scenario's name "
+        "(seed-fleet, default, large: odocal-sim scenarios lists them) or N default robots",
     )
     g.add_argument("--resume", metavar="CAMPAIGN", help="continue a campaign from the store")
     c = p.add_argument_group("campaign (defaults: the seed's)")
-    c.add_argument("--linear-runs", type=int, default=d.linear_runs)
+    c.add_argument(
+        "--linear-runs", type=int, default=d.linear_runs, help="linear (strip) runs per phase"
+    )
     c.add_argument(
         "--umbmark-runs", type=int, default=d.umbmark_runs_per_direction, help="per direction"
     )
-    c.add_argument("--umbmark-laps", type=int, default=d.umbmark_laps)
+    c.add_argument(
+        "--umbmark-laps", type=int, default=d.umbmark_laps, help="laps of the square per run"
+    )
     c.add_argument(
         "--circuit-runs", type=int, default=d.circuit_runs_per_direction, help="per direction"
     )
     c.add_argument("--speed", type=int, default=d.speed_mm_s, help="mm/s")
     c.add_argument("--telemetry-ms", type=int, default=d.telemetry_period_ms, help="0 = off")
-    c.add_argument("--max-attempts", type=int, default=d.max_attempts)
+    c.add_argument(
+        "--max-attempts", type=int, default=d.max_attempts, help="attempts per run before giving up"
+    )
     c.add_argument("--run-timeout", type=float, default=d.run_timeout_s, help="seconds")
-    c.add_argument("--estimator", choices=["joint", "seed", "umbmark"], default=d.estimator)
+    c.add_argument(
+        "--estimator",
+        choices=["joint", "seed", "umbmark"],
+        default=d.estimator,
+        help="the estimate applied (default %(default)s)",
+    )
     c.add_argument(
         "--tracks", help="physical tracks, e.g. circuit=2,square=1,strip=1 (default: unlimited)"
     )
@@ -110,20 +137,22 @@ def _run_fleet_parser(sub) -> None:
         "the bus (implied by --sim)",
     )
     o = p.add_argument_group("output")
-    o.add_argument("--out", default=DEFAULT_OUT, help="output directory (default: %(default)s)")
-    o.add_argument("--store", help="store file (default: OUT/odocal.sqlite)")
+    _out_dir_arg(o, "output directory (default: %(default)s)", DEFAULT_OUT)
+    o.add_argument(
+        "--store", metavar="FILE", help="the campaign store (default: DIR/odocal.sqlite)"
+    )
     o.add_argument("--quiet", action="store_true", help="no progress display")
     add_rerun_arguments(p)
     zsession.add_zenoh_arguments(p, default_connect=(), default_listen=(zsession.DEFAULT_ENDPOINT,))
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="odocal-coordinator",
-        description="Calibrate a fleet of 3pi+ robots over Zenoh: schedule the seed paper's "
-        "protocol, estimate dimensions, persist every run, publish corrected parameters.",
+    parser = commandline.command_parser(
+        "odocal-coordinator",
+        "Calibrate a fleet of 3pi+ robots over Zenoh: schedule the seed paper's protocol, "
+        "estimate dimensions, persist every run, publish corrected parameters.",
+        default_level="warning",
     )
-    parser.add_argument("--log-level", default="WARNING", help="DEBUG, INFO, WARNING, ERROR")
     sub = parser.add_subparsers(dest="cmd", metavar="COMMAND")
     _run_fleet_parser(sub)
 
@@ -131,8 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     _store_arg(p)
 
     p = sub.add_parser("report", help="regenerate a campaign's results.json and report.md")
-    p.add_argument("campaign")
-    p.add_argument("--out", help="directory (default: beside the store, CAMPAIGN/)")
+    p.add_argument("campaign", help="campaign id, as status lists them")
+    _out_dir_arg(p, "output directory (default: beside the store, CAMPAIGN/)")
     _store_arg(p)
 
     p = sub.add_parser("params", help="show, history, rollback or export robot parameters")
@@ -143,32 +172,30 @@ def build_parser() -> argparse.ArgumentParser:
         ("rollback", "re-approve the previous version and publish it"),
     ):
         q = psub.add_parser(name, help=text)
-        q.add_argument("robot")
-        q.add_argument("--fleet", default="default")
+        q.add_argument("robot", help="robot id")
+        _fleet_arg(q)
         _store_arg(q)
         if name == "rollback":
             zsession.add_zenoh_arguments(q)
-    q = psub.add_parser("export", help="export parameters: " + ", ".join(FORMATS))
-    q.add_argument("robot", nargs="?")
-    q.add_argument("--all", action="store_true", help="every robot of the fleet")
-    q.add_argument("--format", choices=FORMATS, default="json")
-    q.add_argument("--fleet", default="default")
-    q.add_argument("--out", help="directory for one file per robot (default: stdout)")
-    _store_arg(q)
+    _params_export_parser(psub)
 
     p = sub.add_parser("measure", help="publish a UMBmark end-pose measurement on the bus")
-    p.add_argument("robot", nargs="?")
-    p.add_argument("run_id", nargs="?")
+    p.add_argument("robot", nargs="?", help="robot id")
+    p.add_argument("run_id", nargs="?", help="the UMBmark run's id, as the coordinator prints it")
     p.add_argument("--x", type=float, help="mm along the start heading")
     p.add_argument("--y", type=float, help="mm to the left of the start heading")
     p.add_argument("--theta", type=float, help="degrees, CCW positive")
     p.add_argument("--file", help="a measurements file (CSV or JSON) instead")
-    p.add_argument("--fleet", default="default")
+    _fleet_arg(p)
     zsession.add_zenoh_arguments(p)
 
     p = sub.add_parser("tracks", help="write the printable tracks as 1:1 SVG files")
-    p.add_argument(
-        "out", help="directory for circuit.svg, strip.svg, square.svg, station.svg, target.svg"
+    p.add_argument("legacy_out", nargs="?", metavar="DIR", help=argparse.SUPPRESS)
+    _out_dir_arg(
+        p,
+        "directory for circuit.svg, strip.svg, square.svg, station.svg, target.svg "
+        "(default: %(default)s)",
+        str(Path(DEFAULT_OUT) / "tracks"),
     )
     p.add_argument("--arc-radius", type=float, default=150.0, help="circuit arc radius, mm")
     p.add_argument("--straight", type=float, default=500.0, help="circuit straight, mm")
@@ -179,11 +206,36 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     p = sub.add_parser("export", help="export a campaign's runs as CSV or JSON")
-    p.add_argument("campaign")
-    p.add_argument("--format", choices=["csv", "json"], default="csv")
-    p.add_argument("--output", "-o", help="file (default: stdout)")
+    p.add_argument("campaign", help="campaign id, as status lists them")
+    p.add_argument("--format", choices=["csv", "json"], default="csv", help="(default: csv)")
+    p.add_argument("--output", "-o", metavar="FILE", help="file (default: stdout)")
     _store_arg(p)
     return parser
+
+
+def _params_export_parser(psub) -> None:
+    q = psub.add_parser(
+        "export",
+        help="export parameters: " + ", ".join(FORMATS),
+        description="One robot's parameters, or every robot's (--all) as one text: a YAML "
+        "stream of ---separated documents (ros2, duckietown), one JSON array (or JSON Lines), "
+        "one C header with per-robot macros; or one file per robot (--out-dir).",
+    )
+    q.add_argument("robot", nargs="?", help="robot id (or --all)")
+    q.add_argument("--all", action="store_true", help="every robot of the fleet")
+    q.add_argument("--format", choices=FORMATS, default="json", help="(default: json)")
+    q.add_argument("--jsonl", action="store_true", help="json: one robot per line (JSON Lines)")
+    q.add_argument(
+        "--controller",
+        metavar="NAME",
+        help=f"ros2: the controller's node name, e.g. /robot1/{DEFAULT_CONTROLLER} or "
+        f"/**/{DEFAULT_CONTROLLER} (default: {DEFAULT_CONTROLLER})",
+    )
+    _fleet_arg(q)
+    where = q.add_mutually_exclusive_group()
+    where.add_argument("--output", "-o", metavar="FILE", help="one file (default: stdout)")
+    _out_dir_arg(where, "one file per robot in this directory (ROBOT.yaml, .json, .h)")
+    _store_arg(q)
 
 
 def _open_store(path: str) -> Store:
@@ -248,24 +300,43 @@ def cmd_params(args) -> int:
             print(f"{args.robot}: v{p.version} approved (values of {p.provenance.estimator})")
             _publish_params(args, args.robot, p)
         else:
-            robots = store.param_robots(args.fleet) if args.all else [args.robot]
-            if not robots or robots == [None]:
-                print("params export: name a ROBOT or pass --all", file=sys.stderr)
-                return 2
-            ext = {"json": "json", "ros2": "yaml", "duckietown": "yaml", "arduino": "h"}[
-                args.format
-            ]
-            for rid in robots:
-                p = store.latest_params(args.fleet, rid)
-                if p is None:
-                    print(f"no parameters stored for {rid}", file=sys.stderr)
-                    return 2
-                text = export(rid, p, args.format)
-                if args.out:
-                    Path(args.out).mkdir(parents=True, exist_ok=True)
-                    (Path(args.out) / f"{rid}.{ext}").write_text(text)
-                else:
-                    print(text, end="")
+            return _params_export(args, store)
+    return 0
+
+
+def _params_export(args, store: Store) -> int:
+    """``params export``: one robot's file, every robot's as one text, or a file per robot."""
+    fmt = args.format
+    if args.jsonl and fmt != "json":
+        raise ValueError("--jsonl is for --format json")
+    if args.controller is not None and fmt != "ros2":
+        raise ValueError("--controller is for --format ros2")
+    controller = check_controller(args.controller or DEFAULT_CONTROLLER)
+    if args.all == (args.robot is not None):
+        raise ValueError("name a ROBOT or pass --all (not both)")
+    items = []
+    for rid in store.param_robots(args.fleet) if args.all else [args.robot]:
+        p = store.latest_params(args.fleet, rid)
+        if p is None:
+            raise ValueError(f"no parameters stored for {rid} in fleet {args.fleet}")
+        items.append((rid, p))
+    if not items:
+        raise ValueError(f"no parameters stored for any robot of fleet {args.fleet}")
+    if args.out:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        for rid, p in items:
+            path = Path(args.out) / f"{rid}.{EXTENSIONS[fmt]}"
+            path.write_text(export(rid, p, fmt, controller=controller))
+            print(path)
+        return 0
+    if args.all or args.jsonl:
+        text = export_all(items, fmt, controller=controller, json_lines=args.jsonl)
+    else:
+        text = export(*items[0], fmt, controller=controller)
+    if args.output:
+        Path(args.output).write_text(text)
+    else:
+        print(text, end="")
     return 0
 
 
@@ -347,7 +418,7 @@ def cmd_tracks(args) -> int:
     from odocal.schemas.station import Station
     from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare
 
-    out = Path(args.out)
+    out = Path(args.legacy_out or args.out)
     out.mkdir(parents=True, exist_ok=True)
     circuit = Circuit(straight_mm=args.straight, arc_radius_mm=args.arc_radius)
     try:
@@ -370,60 +441,25 @@ def cmd_tracks(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from odocal.schemas import bus
+    from odocal.coordinator.results.runs_table import run_rows, write_rows
 
     with _open_store(args.store) as store:
         if store.campaign(args.campaign) is None:
             print(f"no campaign {args.campaign!r} in {args.store}", file=sys.stderr)
             return 2
-        rows = []
-        for r in store.runs(args.campaign):
-            res = bus.decode(r.result, bus.RunResult) if r.result else None
-            m = store.measurement(r.run_id) or {}
-            rows.append(
-                {
-                    "run_id": r.run_id,
-                    "robot": r.robot_id,
-                    "phase": r.phase,
-                    "procedure": r.procedure,
-                    "direction": r.direction,
-                    "status": r.status,
-                    "attempts": r.attempt,
-                    "reason": r.reason,
-                    "params_version": r.params_version,
-                    "distance_mm": res.distance_mm if res else None,
-                    "odom_x_mm": res.x_mm if res else None,
-                    "odom_y_mm": res.y_mm if res else None,
-                    "odom_theta_rad": res.theta_rad if res else None,
-                    "segments": ";".join(f"{s.delta_left}/{s.delta_right}" for s in res.segments)
-                    if res
-                    else "",
-                    "measured_x_mm": m.get("x_mm"),
-                    "measured_y_mm": m.get("y_mm"),
-                    "measured_theta_deg": m.get("theta_deg"),
-                }
-            )
-    out = open(args.output, "w", newline="") if args.output else sys.stdout  # noqa: SIM115
-    try:
-        if args.format == "json":
-            json.dump(rows, out, indent=1)
-            out.write("\n")
-        else:
-            w = csv.DictWriter(out, fieldnames=list(rows[0]) if rows else ["run_id"])
-            w.writeheader()
-            w.writerows(rows)
-    finally:
-        if out is not sys.stdout:
-            out.close()
+        rows = run_rows(store, args.campaign)
+    if not args.output:
+        write_rows(rows, sys.stdout, args.format)
+        return 0
+    with open(args.output, "w", newline="") as out:
+        write_rows(rows, out, args.format)
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
-    )
+    commandline.configure_logging(args.log_level)
     if args.cmd is None:
         parser.print_help()
         return 2

@@ -1,11 +1,11 @@
 """A simulated fleet for ``run-fleet --sim``: ``odocal-sim run`` as a child process.
 
-With ``--sim SCENARIO.toml`` (or ``--sim N``) the coordinator listens on a free loopback port,
-starts ``odocal-sim run`` connected to it (one real agent per simulated robot, behind the
-simulator's serial URL), and stops it at the end: one command on a fresh machine runs a whole
-campaign with no robot and no server to set up. The child is tied to the coordinator's life
-(``PR_SET_PDEATHSIG``, and a pipe whose end-of-file the child watches), so a killed
-coordinator leaves no simulator running.
+With ``--sim SCENARIO.toml`` (or ``--sim NAME`` of a packaged scenario, or ``--sim N``) the
+coordinator listens on a free loopback port, starts ``odocal-sim run`` connected to it (one real
+agent per simulated robot, behind the simulator's serial URL), and stops it at the end: one
+command on a fresh machine runs a whole campaign with no robot and no server to set up. The
+child is tied to the coordinator's life (``PR_SET_PDEATHSIG``, and a pipe whose end-of-file the
+child watches), so a killed coordinator leaves no simulator running.
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ from odocal.schemas import scenario as S
 
 
 def sim_scenario(spec: str, workdir: Path) -> Path:
-    """``--sim`` value → a scenario file: a path as given, or N robots from the defaults."""
+    """``--sim`` value → a scenario file: N robots from the defaults, a path as given, or the
+    file of a scenario packaged with the simulator (:func:`packaged_scenario`); checked to be
+    one the simulator can run (ScenarioError naming the field otherwise)."""
     if spec.isdigit():
         n = int(spec)
         if n < 1:
@@ -29,8 +31,27 @@ def sim_scenario(spec: str, workdir: Path) -> Path:
         path.write_text(f'seed = 7\nfleet = "default"\ngenerate = {n}\n')
         return path
     path = Path(spec)
-    S.load_scenario(path)  # fail early, with the field named
+    if not path.exists() and path.suffix != ".toml" and "/" not in spec:
+        path = packaged_scenario(spec)
+    S.check_runnable(S.load_scenario(path), str(path))  # fail early, with the field named
     return path
+
+
+def packaged_scenario(name: str) -> Path:
+    """The file of the simulator's packaged scenario ``name``, as ``odocal-sim scenarios NAME``
+    prints it (the simulator owns its scenarios; the coordinator does not import it).
+
+    Raises
+    ------
+    ValueError
+        With the simulator's reason (no such name: it lists the names there are).
+    """
+    cmd = [sys.executable, "-m", "odocal.simswarm.cli", "scenarios", name]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    if proc.returncode != 0:
+        reason = (proc.stderr.strip().splitlines() or ["odocal-sim scenarios failed"])[-1]
+        raise ValueError(f"--sim {name}: {reason.removeprefix('odocal-sim scenarios: ')}")
+    return Path(proc.stdout.strip())
 
 
 def scenario_truths(scenario_path: Path) -> dict[str, dict]:
@@ -59,7 +80,7 @@ def _die_with_parent() -> None:
 
 
 class SimFleetProcess:
-    """``odocal-sim run SCENARIO`` as a child process, connected to the coordinator."""
+    """``odocal-sim run --scenario FILE`` as a child process, connected to the coordinator."""
 
     def __init__(
         self, scenario: Path, fleet: str, endpoint: str, log_path: Path, log_level: str = "warning"
@@ -73,6 +94,7 @@ class SimFleetProcess:
             "-m",
             "odocal.simswarm.cli",
             "run",
+            "--scenario",
             str(scenario),
             "--fleet",
             fleet,

@@ -46,6 +46,9 @@ Top level: ``seed`` (required, integer >= 0), ``fleet`` (``"default"``; key-expr
 (``"standard"`` | ``"turtle"`` | ``"hyper"``, default standard; sets the true counts per rev),
 ``description`` (``""``, free text).
 
+A scenario may describe no robot (``reference.toml`` lists the defaults only); what a simulator
+is given must have at least one, which :func:`check_runnable` checks (naming ``$.generate``).
+
 Tables: ``[nominal]``, ``[tolerance]``, ``[[robot]]``, ``[noise]``, ``[tracks]``, ``[motion]``
 and ``[sensors]``, each one Struct of :mod:`odocal.schemas.scenario_tables`, whose docstring
 lists every key with its default and unit; import them from here.
@@ -95,6 +98,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "Sensors",
+    "check_runnable",
     "TRUTH_STREAM",
     "Tolerance",
     "Tracks",
@@ -357,6 +361,21 @@ def _convert(raw: dict, source: str) -> Scenario:
         _draw(scenario, None)
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from exc
+    return scenario
+
+
+def check_runnable(scenario: Scenario, source: str = "<scenario>") -> Scenario:
+    """``scenario`` if a simulated fleet can be made of it, else :class:`ScenarioError`.
+
+    Parsing accepts a scenario without robots (a file of defaults); a simulator needs at least
+    one: ``generate >= 1`` or a ``[[robot]]`` table. The message names the field, as a parse
+    error does: ``"<source>: no robot to simulate ... - at `$.generate`"``.
+    """
+    if scenario.n_robots == 0:
+        raise ScenarioError(
+            f"{source}: no robot to simulate: generate = 0 and no [[robot]] table - at "
+            "`$.generate` (set generate = N for N drawn robots, or list [[robot]] tables)"
+        )
     return scenario
 
 

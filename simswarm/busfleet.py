@@ -38,6 +38,7 @@ import urllib.parse
 from collections.abc import Sequence
 from pathlib import Path
 
+from odocal import commandline
 from odocal.agent import busclient as BC
 from odocal.agent import zsession as Z
 from odocal.agent.bridge import Agent
@@ -47,6 +48,7 @@ from odocal.schemas import scenario as S
 from odocal.simswarm import transport
 from odocal.simswarm.fleet import Fleet
 from odocal.simswarm.operator import SerialRunMeasurement
+from odocal.simswarm.scenario_files import add_scenario_argument
 from odocal.simswarm.sim_url import resolve_scenario
 from odocal.simswarm.truth import SerialRunTruth
 
@@ -161,7 +163,9 @@ class BusFleet:
     ) -> None:
         self.session = session
         self.scenario_path = resolve_scenario(str(scenario))
-        self.scenario = S.load_scenario(self.scenario_path)
+        self.scenario = S.check_runnable(
+            S.load_scenario(self.scenario_path), str(self.scenario_path)
+        )
         self.fleet = K.check_chunk(fleet or self.scenario.fleet, "fleet")
         self.keys = K.Keys(self.fleet)
         url_opts = dict(clock=clock, speed=speed, loss=loss, flip=flip, fault_seed=fault_seed,
@@ -291,8 +295,9 @@ def _speed(text: str) -> float:
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The options of ``odocal-sim run`` (scenario, fleet, clock, faults, Zenoh, logging)."""
-    parser.add_argument("scenario", help="scenario file or example name")
+    """The options of ``odocal-sim run`` (scenario, fleet, clock, faults, Zenoh); ``--log-level``
+    is every odocal parser's (:class:`odocal.commandline.CommandParser`)."""
+    add_scenario_argument(parser)
     parser.add_argument("--fleet", help="fleet name (default: the scenario's)")
     parser.add_argument("--robots", help="comma-separated robot ids to serve (default: all)")
     parser.add_argument(
@@ -327,9 +332,6 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
         type=int,
         help="a pipe's read end held by the parent: its end-of-file (the parent gone) stops "
         f"the simulator (exiting at most {ORPHAN_GRACE_S:.0f} s later)",
-    )
-    parser.add_argument(
-        "--log-level", default="info", choices=["debug", "info", "warning", "error"]
     )
     Z.add_zenoh_arguments(parser, default_connect=[Z.DEFAULT_ENDPOINT])
     return parser
@@ -373,11 +375,7 @@ def main_run(args: argparse.Namespace) -> int:
     Prints ``odocal-sim: <n> robots on odocal/<fleet>/robot/*: <ids>`` once every agent is
     ready (and ``listening on <endpoint>`` lines when ``--listen`` was given).
     """
-    logging.basicConfig(
-        level=args.log_level.upper(),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    commandline.configure_logging(args.log_level)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame) -> None:
@@ -440,11 +438,15 @@ def main_run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m odocal.simswarm.busfleet SCENARIO [options]`` (same as ``odocal-sim run``)."""
-    parser = argparse.ArgumentParser(
-        prog="odocal-sim run", description="Put a simulated fleet on the Zenoh bus."
+    """``python -m odocal.simswarm.busfleet --scenario NAME|FILE [options]`` (``odocal-sim
+    run``)."""
+    parser = commandline.command_parser(
+        "odocal-sim run", "Put a simulated fleet on the Zenoh bus.", default_level="info"
     )
-    return main_run(add_run_arguments(parser).parse_args(argv))
+    args = add_run_arguments(parser).parse_args(argv)
+    if args.scenario is None:
+        parser.error("give --scenario NAME|FILE")
+    return main_run(args)
 
 
 if __name__ == "__main__":

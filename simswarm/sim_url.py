@@ -95,12 +95,13 @@ def resolve_scenario(name: str) -> Path:
     p = Path(name)
     if p.suffix == ".toml" or "/" in name or p.exists():
         if not p.exists():
-            raise SerialException(f"sim://: scenario file {name!r} not found")
+            raise SerialException(f"scenario file {name!r} not found")
         return p.resolve()
     examples = example_scenarios()
     if name not in examples:
         raise SerialException(
-            f"sim://: unknown scenario {name!r} (a .toml path or one of {sorted(examples)})"
+            f"unknown scenario {name!r}: neither a file nor a packaged scenario "
+            f"({', '.join(examples)})"
         )
     return examples[name]
 

@@ -478,7 +478,7 @@ def host_for(url: str | SimUrl) -> FleetHost:
     with _HOSTS_LOCK:
         host = _HOSTS.get(key)
         if host is None:
-            scn = S.load_scenario(path)
+            scn = S.check_runnable(S.load_scenario(path), str(path))
             if u.seed is not None:
                 scn = msgspec.structs.replace(scn, seed=u.seed)
             host = FleetHost(scn, u.clock, u.speed, u.fault_seed, u.quantum_ms, u.hands_off)

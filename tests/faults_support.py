@@ -26,7 +26,6 @@ The fault cases themselves (:data:`CASES`) are shared by ``tests/integration/tes
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import ctypes
 import json
@@ -684,11 +683,14 @@ def main(argv: list[str] | None = None) -> int:
     from 1 as the agent starts them), pulls its USB cable ``after_s`` simulated seconds into the
     run and plugs it back ``for_s`` simulated seconds later (:meth:`FleetHost.unplug` /
     :meth:`FleetHost.replug`, waiting on the simulated clock)."""
+    from odocal import commandline
     from odocal.agent import zsession as Z
     from odocal.simswarm import busfleet as BF
     from odocal.simswarm import transport
 
-    parser = argparse.ArgumentParser(prog="faults_support.py unplug-sim")
+    parser = commandline.command_parser(
+        "faults_support.py", "odocal-sim run with a fault driver", default_level="info"
+    )
     sub = parser.add_subparsers(dest="cmd", required=True)
     p = BF.add_run_arguments(sub.add_parser("unplug-sim"))
     p.add_argument("--robot", required=True)

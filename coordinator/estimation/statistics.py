@@ -48,7 +48,8 @@ class TestResult(msgspec.Struct, frozen=True, kw_only=True):
     ``statistic`` (t, F, T², z), ``p_value`` (Holm-adjusted where the name says so; the raw
     value is then in ``detail["p_raw"]``), ``n`` (all observations), ``groups`` (sizes),
     ``assumption`` (a sentence), ``alternative`` (``greater``: first > second, ``two-sided``),
-    ``df`` (degrees of freedom, one or two), ``effect_size`` and its ``effect_size_name``.
+    ``df`` (degrees of freedom, one or two), ``effect_size`` and its ``effect_size_name``;
+    ``detail["note"]`` says why a test that could not be computed (NaN) could not.
     """
 
     __test__ = False  # not a pytest class
@@ -63,36 +64,73 @@ class TestResult(msgspec.Struct, frozen=True, kw_only=True):
     df: tuple[float, ...] = ()
     effect_size: float | None = None
     effect_size_name: str = ""
-    detail: dict[str, float] = {}
+    detail: dict[str, float | str] = {}
 
 
 def _arr(x: ArrayLike) -> np.ndarray:
     return np.asarray(x, dtype=float).ravel()
 
 
+def _mean_var(x: np.ndarray) -> tuple[float, float]:
+    """Mean and sample variance (ddof 1); the variance of equal values is exactly 0.
+
+    Quantised data (linear errors from whole encoder counts between ticks sampled once per
+    control period) often repeat one value; computed the usual way their variance is a few
+    ulps, not 0, and scipy's tests warn of catastrophic cancellation and return t = ±inf,
+    p = 0. Here a sample without spread has variance 0, and a test whose standard error is 0 is
+    reported as undefined (:func:`_undefined`) instead.
+    """
+    if x.size < 2:
+        return float(x.mean()) if x.size else math.nan, math.nan
+    return float(x.mean()), 0.0 if np.ptp(x) == 0 else float(x.var(ddof=1))
+
+
+def _t_p(t: float, df: float, alternative: str) -> float:
+    """The p-value of Student's t statistic ``t`` with ``df`` degrees of freedom."""
+    if alternative == "greater":
+        return float(stats.t.sf(t, df))
+    if alternative == "less":
+        return float(stats.t.cdf(t, df))
+    return float(2 * stats.t.sf(abs(t), df))
+
+
+_NO_SPREAD = (
+    "undefined: the values have no spread (all equal, as quantised data can be), so the "
+    "standard error is 0"
+)
+
+
 def paired_t(
     before: ArrayLike, after: ArrayLike, *, name: str, alternative: str = "greater"
 ) -> TestResult:
-    """Paired t-test of before − after (default H1: mean difference > 0); effect d_z."""
+    r"""Paired t-test of before − after (default H1: mean difference > 0); effect d_z.
+
+    :math:`t = \bar d / (s_d/\sqrt n)`, ν = n − 1; undefined (NaN, ``detail["note"]``) when the
+    n differences are all equal.
+    """
     a, b = _arr(before), _arr(after)
     if a.size != b.size:
         raise ValueError("paired_t: before and after need the same length")
     d = a - b
-    res = stats.ttest_rel(a, b, alternative=alternative)
-    sd = d.std(ddof=1) if d.size > 1 else math.nan
+    mean, var = _mean_var(d)
+    se = math.sqrt(var / d.size) if var == var else math.nan
+    t = mean / se if se > 0 else math.nan
+    detail: dict = {"mean_difference": mean}
+    if se == 0:
+        detail["note"] = _NO_SPREAD
     return TestResult(
         name=name,
-        statistic=float(res.statistic),
-        p_value=float(res.pvalue),
+        statistic=t,
+        p_value=_t_p(t, d.size - 1, alternative) if se > 0 else math.nan,
         n=int(d.size),
         groups=(int(a.size), int(b.size)),
         df=(float(d.size - 1),),
         alternative=alternative,
         assumption="Pairs (run k before, run k after) are independent and their differences "
         "are normally distributed.",
-        effect_size=float(d.mean() / sd) if sd and sd > 0 else None,
+        effect_size=mean / math.sqrt(var) if var > 0 else None,
         effect_size_name="Cohen's d_z",
-        detail={"mean_difference": float(d.mean())},
+        detail=detail,
     )
 
 
@@ -100,29 +138,40 @@ def _pooled_sd(a: np.ndarray, b: np.ndarray) -> float:
     na, nb = a.size, b.size
     if na + nb <= 2:
         return math.nan
-    return math.sqrt(((na - 1) * a.var(ddof=1) + (nb - 1) * b.var(ddof=1)) / (na + nb - 2))
+    (_, va), (_, vb) = _mean_var(a), _mean_var(b)
+    return math.sqrt(((na - 1) * va + (nb - 1) * vb) / (na + nb - 2))
 
 
 def welch_t(a: ArrayLike, b: ArrayLike, *, name: str, alternative: str = "two-sided") -> TestResult:
-    """Welch's unequal-variance t-test of mean(a) vs mean(b); effect Cohen's d (pooled SD)."""
+    r"""Welch's unequal-variance t-test of mean(a) vs mean(b); effect Cohen's d (pooled SD).
+
+    :math:`t = (\bar a - \bar b)/\sqrt{s_a^2/n_a + s_b^2/n_b}` with the Welch–Satterthwaite
+    ν; one sample without spread is fine, both without spread leave the test undefined (NaN,
+    ``detail["note"]``).
+    """
     x, y = _arr(a), _arr(b)
-    res = stats.ttest_ind(x, y, equal_var=False, alternative=alternative)
-    vx, vy = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
-    df = (vx + vy) ** 2 / (vx**2 / (x.size - 1) + vy**2 / (y.size - 1)) if vx + vy > 0 else math.nan
+    (mx, vx), (my, vy) = _mean_var(x), _mean_var(y)
+    ex, ey = vx / x.size, vy / y.size
+    se2 = ex + ey
+    df = se2**2 / (ex**2 / (x.size - 1) + ey**2 / (y.size - 1)) if se2 > 0 else math.nan
+    t = (mx - my) / math.sqrt(se2) if se2 > 0 else math.nan
+    detail: dict = {"mean_difference": mx - my}
+    if se2 == 0:
+        detail["note"] = _NO_SPREAD
     sp = _pooled_sd(x, y)
     return TestResult(
         name=name,
-        statistic=float(res.statistic),
-        p_value=float(res.pvalue),
+        statistic=t,
+        p_value=_t_p(t, df, alternative) if se2 > 0 else math.nan,
         n=int(x.size + y.size),
         groups=(int(x.size), int(y.size)),
         df=(float(df),),
         alternative=alternative,
         assumption="Both samples are independent draws from normal distributions; variances "
         "may differ (Welch–Satterthwaite degrees of freedom).",
-        effect_size=float((x.mean() - y.mean()) / sp) if sp and sp > 0 else None,
+        effect_size=(mx - my) / sp if sp and sp > 0 else None,
         effect_size_name="Cohen's d",
-        detail={"mean_difference": float(x.mean() - y.mean())},
+        detail=detail,
     )
 
 
@@ -314,17 +363,19 @@ def compare_robots(
     """
     ids = list(samples)
     gs = [_arr(samples[i]) for i in ids]
-    f = stats.f_oneway(*gs)
+    spread = any(np.ptp(g) > 0 for g in gs if g.size)
+    f = stats.f_oneway(*gs) if spread else None
     anova = TestResult(
         name=f"{parameter}: one-way ANOVA",
-        statistic=float(f.statistic),
-        p_value=float(f.pvalue),
+        statistic=float(f.statistic) if f else math.nan,
+        p_value=float(f.pvalue) if f else math.nan,
         n=int(sum(g.size for g in gs)),
         groups=tuple(g.size for g in gs),
         df=(float(len(gs) - 1), float(sum(g.size for g in gs) - len(gs))),
         assumption="Groups are independent samples from normal distributions with equal variances.",
         effect_size=_eta2(gs),
         effect_size_name="eta²",
+        detail={} if f else {"note": _NO_SPREAD},
     )
     pairs = [
         welch_t(samples[a], samples[b], name=f"{parameter}: {a} vs {b}, Welch t two-tailed (Holm)")

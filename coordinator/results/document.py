@@ -47,6 +47,8 @@ def _test_dict(t: statistics.TestResult) -> dict:
     }
     if t.effect_size is not None:
         d["effect_size"] = {t.effect_size_name: t.effect_size}
+    if "note" in t.detail:
+        d["note"] = t.detail["note"]
     return d
 
 

@@ -76,7 +76,7 @@ def _fig_dimensions(results: dict, path: Path) -> None:
         ax.set_xticks(range(len(robots)), robots, rotation=90 if len(robots) > 12 else 0)
         ax.set_ylabel(LABELS[param])
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    _legend(axes[0], fontsize=7)
     fig.suptitle("Measured dimensions (95 % CI; black bar = truth, simulation only)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -121,10 +121,16 @@ def _fig_umbmark(results: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("y error (mm)")
     if len(results["robots"]) <= 8:
-        axes[1].legend(fontsize=6, ncol=2)
+        _legend(axes[1], fontsize=6, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _legend(ax, **kwargs) -> None:
+    """A legend if anything on ``ax`` is labelled (matplotlib warns of an empty one)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)
 
 
 def _fig_before_after(results: dict, path: Path, values, ylabel: str, title: str) -> None:
@@ -143,7 +149,7 @@ def _fig_before_after(results: dict, path: Path, values, ylabel: str, title: str
     ax.set_xticks(range(len(robots)), robots, rotation=90 if len(robots) > 12 else 0)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.legend(fontsize=7)
+    _legend(ax, fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

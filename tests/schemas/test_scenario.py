@@ -336,3 +336,14 @@ def test_any_in_bounds_robot_is_kept_exactly(left: float, delta: float, half: fl
     truth = S.parse_scenario("seed = 1\n" + _robot("x", left, right, half)).robots()[0]
     assert truth.dimensions() == (left, right, half)
     assert truth.params().dimensions() == (left, right, half)
+
+
+def test_a_scenario_without_robots_parses_but_is_not_runnable_naming_the_field() -> None:
+    """``generate = 0`` and no ``[[robot]]``: a file of defaults (``reference.toml``), not a
+    fleet; what a simulator is given is checked, and the error names ``$.generate``."""
+    empty = S.parse_scenario("seed = 1\ngenerate = 0\n", source="lab.toml")
+    with pytest.raises(S.ScenarioError, match=r"^lab.toml: no robot to simulate.*`\$\.generate`"):
+        S.check_runnable(empty, "lab.toml")
+    one = S.parse_scenario("seed = 1\n" + _robot("A"))
+    assert S.check_runnable(one) is one
+    assert S.check_runnable(S.parse_scenario("seed = 1\ngenerate = 1\n")).n_robots == 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -170,3 +171,26 @@ def test_benjamini_hochberg_keeps_the_false_discovery_rate():
         found = statistics.benjamini_hochberg(p) <= 0.05
         fdp.append(found[:15].sum() / max(1, found.sum()))
     assert np.mean(fdp) <= 0.05 * 15 / 20 + 0.02  # BH: FDR = α·m0/m for independent tests
+
+
+def test_quantised_samples_without_spread_warn_nothing_and_say_why_a_test_is_undefined():
+    """Linear errors come from whole encoder counts: a short phase can repeat one value. scipy
+    warns of precision loss there and returns t = ±inf, p = 0; odocal's tests do neither."""
+    before, after = [-7.165] * 3, [0.437] * 3  # |error| before and after, all runs alike
+    varied = [0.437, 0.579, 0.436]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        paired, welch = statistics.linear_error_tests(before, after)
+        one_flat = statistics.welch_t(
+            [7.165] * 3, varied, name="one sample flat", alternative="greater"
+        )
+        comp = statistics.compare_robots({"A": [16.2] * 3, "B": [16.3] * 3}, parameter="r")
+    for r in (paired, welch, comp.anova, comp.pairwise[0]):
+        assert math.isnan(r.p_value) and math.isnan(r.statistic), r
+        assert "no spread" in r.detail["note"]
+    assert math.isnan(comp.welch_anova.p_value)
+    # one sample without spread: Welch's test is still defined, and agrees with the textbook
+    ref = stats.ttest_ind_from_stats(7.165, 0.0, 3, np.mean(varied), np.std(varied, ddof=1), 3,
+                                     equal_var=False, alternative="greater")  # fmt: skip
+    assert one_flat.p_value == pytest.approx(ref.pvalue) and "note" not in one_flat.detail
+    assert statistics.holm([paired.p_value, one_flat.p_value])[1] == pytest.approx(one_flat.p_value)
