@@ -19,6 +19,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from odocal.agent import zsession
+from odocal.coordinator.campaign.hands_off import HandsOffWalk
 from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
 from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped, Progress
@@ -61,6 +62,8 @@ def config_from_args(args) -> CampaignConfig:
         track_scale_sd=args.track_scale_sd,
         fleet_spread_radius_mm=spread[0],
         fleet_spread_half_wheelbase_mm=spread[1],
+        hands_off=args.hands_off,
+        station_approach_mm=args.station_approach,
     )
 
 
@@ -130,14 +133,16 @@ def _bus_config(args):
     )
 
 
-def _start_simulator(scenario: Path, fleet: str, endpoints: list[str], out_dir: Path):
+def _start_simulator(
+    scenario: Path, fleet: str, endpoints: list[str], out_dir: Path, hands_off: bool
+) -> SimFleetProcess:
     """The simulated fleet's child process, connected to the coordinator's TCP endpoint."""
     endpoint = next((e for e in endpoints if e.startswith("tcp/")), None)
     if endpoint is None:
         raise CampaignSetupError("run-fleet --sim: the coordinator listens on no TCP endpoint")
     level = logging.getLevelName(logging.getLogger().getEffectiveLevel()).lower()
     level = level if level in ("debug", "info", "warning", "error") else "warning"
-    return SimFleetProcess(scenario, fleet, endpoint, out_dir / "sim.log", level)
+    return SimFleetProcess(scenario, fleet, endpoint, out_dir / "sim.log", level, hands_off)
 
 
 def _discover(fb: FleetBus, args, wanted: list[str] | None, endpoints: list[str]) -> list[str]:
@@ -250,7 +255,7 @@ def _run_fleet(args) -> int:
         if scenario is not None:
             truths = scenario_truths(scenario)
             wanted = wanted or sorted(truths)
-            sim = _start_simulator(scenario, fleet, endpoints, out_dir)
+            sim = _start_simulator(scenario, fleet, endpoints, out_dir, config.hands_off)
             stack.callback(sim.stop)
         if args.resume and not wanted:
             wanted = [r["robot_id"] for r in store.robots(cid)]
@@ -270,12 +275,16 @@ def _run_fleet(args) -> int:
                 "or pass --unattended (nobody is asked: runs start at once, measurements come "
                 "from `odocal-coordinator measure` on the bus)"
             )
-        operator = AutoOperator() if unattended else TerminalOperator(button=not args.no_button)
+        # hands-off, a placed robot waits for its button: the runs before it start by themselves
+        button = config.hands_off or not args.no_button
+        operator = AutoOperator() if unattended else TerminalOperator(button=button)
         rp, update = _progress_display(sys.stderr.isatty() and not args.quiet)
         runner = CampaignRunner(
             store, fb, cid, fleet, robots, config, operator=operator, truths=truths,
             on_change=update,
         )  # fmt: skip
+        if config.hands_off:
+            HandsOffWalk(runner).install()
         signals.stop = runner.abort
         viz = CampaignRerun(recorder_from_args(args, cid, out_dir, robots=robots))
         viz.attach(fb)

@@ -82,6 +82,20 @@ def _run_fleet_parser(sub) -> None:
     )
     c.add_argument("--no-post", action="store_true", help="skip the post-calibration tests")
     c.add_argument(
+        "--hands-off",
+        action="store_true",
+        help="one placement per robot on a printed station (--tracks station=N): the robot "
+        "chains every run itself and measures its UMBmarks on the pose target; a person is "
+        "asked again only for a run the robot cannot start itself (line or target lost)",
+    )
+    c.add_argument(
+        "--station-approach",
+        type=int,
+        default=d.station_approach_mm,
+        help="hands-off: the printed station's T0 to S, mm (as `tracks --approach`; "
+        "default %(default)s)",
+    )
+    c.add_argument(
         "--track-scale",
         type=float,
         default=d.track_scale,

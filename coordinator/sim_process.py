@@ -59,10 +59,17 @@ def _die_with_parent() -> None:
 
 
 class SimFleetProcess:
-    """``odocal-sim run SCENARIO`` as a child process, connected to the coordinator."""
+    """``odocal-sim run SCENARIO`` as a child process, connected to the coordinator
+    (``hands_off``: ``--hands-off``, every run on the station and the robots placed once)."""
 
     def __init__(
-        self, scenario: Path, fleet: str, endpoint: str, log_path: Path, log_level: str = "warning"
+        self,
+        scenario: Path,
+        fleet: str,
+        endpoint: str,
+        log_path: Path,
+        log_level: str = "warning",
+        hands_off: bool = False,
     ) -> None:
         self.log_file = open(log_path, "w")  # noqa: SIM115 - closed in stop()
         # a pipe the child watches: the coordinator never writes to it, so the child reads EOF
@@ -82,6 +89,7 @@ class SimFleetProcess:
             log_level,
             "--parent-fd",
             str(child_end),
+            *(["--hands-off"] if hands_off else []),
         ]
         # its own session: a Ctrl-C in the terminal reaches the coordinator only, which stops
         # the campaign in order and then the simulator

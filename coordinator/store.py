@@ -13,13 +13,15 @@ Schema (version :data:`SCHEMA_VERSION`)
 ``runs``          run_id (text, primary key), campaign_id, robot_id, phase (baseline|calibration|
                   post), procedure (circuit|linear|umbmark), direction (ccw|cw), ordinal (index
                   within robot+phase+procedure), attempt, status (planned|running|completed|
-                  aborted|failed), reason, params_version, started_at, ended_at, result (the
-                  MessagePack ``RunResult`` received from the bus, validated)
+                  aborted|failed|skipped), reason, params_version, started_at, ended_at, result
+                  (the MessagePack ``RunResult`` received from the bus, validated)
 ``events``        run_id, seq (arrival order), received_at, payload (MessagePack RunEvent)
 ``measurements``  run_id (primary key), robot_id, x_mm, y_mm, theta_deg, source, received_at
 ``estimates``     campaign_id, robot_id, estimator, created_at, body (JSON: values, se, ci, cov)
 ``params``        fleet, robot_id, version, created_at, campaign_id, state (approved|in_force|
                   superseded|rolled_back), body (JSON RobotParams with provenance)
+``notes``         campaign_id, robot_id, key, body (JSON): what a campaign decided or counted
+                  of a robot beyond its runs (hands-off: placements, capture check, truths)
 
 All writes go through short transactions; a full or read-only disk raises :class:`StoreError`
 with the SQLite reason and leaves the previous state intact (SQLite's atomic commit).
@@ -72,6 +74,9 @@ CREATE TABLE IF NOT EXISTS params (
     fleet TEXT NOT NULL, robot_id TEXT NOT NULL, version INTEGER NOT NULL,
     created_at REAL NOT NULL, campaign_id TEXT NOT NULL DEFAULT '', state TEXT NOT NULL,
     body TEXT NOT NULL, PRIMARY KEY (fleet, robot_id, version));
+CREATE TABLE IF NOT EXISTS notes (
+    campaign_id TEXT NOT NULL, robot_id TEXT NOT NULL, key TEXT NOT NULL, body TEXT NOT NULL,
+    PRIMARY KEY (campaign_id, robot_id, key));
 """
 
 
@@ -217,13 +222,8 @@ class Store:
         if not rows:
             return None
         cid, fleet, created, status, config = rows[0]
-        return {
-            "id": cid,
-            "fleet": fleet,
-            "created_at": created,
-            "status": status,
-            "config": json.loads(config),
-        }
+        return {"id": cid, "fleet": fleet, "created_at": created, "status": status,
+                "config": json.loads(config)}  # fmt: skip
 
     def campaigns(self) -> list[dict]:
         ids = [r[0] for r in self._query("SELECT id FROM campaigns ORDER BY created_at, id")]
@@ -247,14 +247,11 @@ class Store:
         truth: dict | None = None,
     ) -> None:
         with self._tx() as db:
+            nom = _params_json(nominal) if nominal else None
+            tru = json.dumps(truth) if truth is not None else None
             db.execute(
                 "INSERT OR IGNORE INTO robots VALUES (?, ?, 'pending', '', ?, ?)",
-                (
-                    campaign_id,
-                    robot_id,
-                    _params_json(nominal) if nominal else None,
-                    json.dumps(truth) if truth is not None else None,
-                ),
+                (campaign_id, robot_id, nom, tru),
             )
 
     def set_robot_status(
@@ -273,15 +270,11 @@ class Store:
             (campaign_id,),
         )
         return [
-            {
-                "robot_id": r[0],
-                "status": r[1],
-                "reason": r[2],
-                "nominal": validate(json.loads(r[3])) if r[3] else None,
-                "truth": json.loads(r[4]) if r[4] else None,
-            }
+            {"robot_id": r[0], "status": r[1], "reason": r[2],
+             "nominal": validate(json.loads(r[3])) if r[3] else None,
+             "truth": json.loads(r[4]) if r[4] else None}
             for r in rows
-        ]
+        ]  # fmt: skip
 
     # --- runs ------------------------------------------------------------------------------
     def plan_run(
@@ -328,13 +321,17 @@ class Store:
             )
             return cur.rowcount == 1
 
-    def abort_run(self, run_id: str, reason: str, *, final: bool = False) -> None:
-        """Mark a run aborted (to be retried) or, with ``final``, failed for good."""
+    def abort_run(
+        self, run_id: str, reason: str, *, final: bool = False, skipped: bool = False
+    ) -> None:
+        """Mark a run aborted (to be retried), with ``final`` failed for good, with ``skipped``
+        skipped (not needed or not possible: the reason says which)."""
+        status = "skipped" if skipped else "failed" if final else "aborted"
         with self._tx() as db:
             db.execute(
                 "UPDATE runs SET status=?, ended_at=?, reason=? WHERE run_id=? "
                 "AND status!='completed'",
-                ("failed" if final else "aborted", self._clock(), reason, run_id),
+                (status, self._clock(), reason, run_id),
             )
 
     def run(self, run_id: str) -> RunRow | None:
@@ -364,12 +361,8 @@ class Store:
             )
 
     def events(self, run_id: str) -> list[bytes]:
-        return [
-            r[0]
-            for r in self._query(
-                "SELECT payload FROM events WHERE run_id=? ORDER BY seq", (run_id,)
-            )
-        ]
+        rows = self._query("SELECT payload FROM events WHERE run_id=? ORDER BY seq", (run_id,))
+        return [r[0] for r in rows]
 
     # --- measurements ----------------------------------------------------------------------
     def add_measurement(
@@ -383,13 +376,23 @@ class Store:
             )
 
     def measurement(self, run_id: str) -> dict | None:
-        rows = self._query(
-            "SELECT x_mm, y_mm, theta_deg, source FROM measurements WHERE run_id=?", (run_id,)
-        )
-        if not rows:
-            return None
-        x, y, th, src = rows[0]
-        return {"x_mm": x, "y_mm": y, "theta_deg": th, "source": src}
+        keys = ("x_mm", "y_mm", "theta_deg", "source")
+        rows = self._query(f"SELECT {', '.join(keys)} FROM measurements WHERE run_id=?", (run_id,))
+        return dict(zip(keys, rows[0], strict=True)) if rows else None
+
+    # --- notes -----------------------------------------------------------------------------
+    def put_note(self, campaign_id: str, robot_id: str, key: str, body: dict) -> None:
+        """Store (or replace) one of a robot's notes (see the schema above)."""
+        with self._tx() as db:
+            db.execute(
+                "INSERT OR REPLACE INTO notes VALUES (?, ?, ?, ?)",
+                (campaign_id, robot_id, key, json.dumps(body, sort_keys=True)),
+            )
+
+    def notes(self, campaign_id: str, robot_id: str) -> dict[str, dict]:
+        """A robot's notes by key."""
+        sql = "SELECT key, body FROM notes WHERE campaign_id=? AND robot_id=?"
+        return {k: json.loads(b) for k, b in self._query(sql, (campaign_id, robot_id))}
 
     # --- estimates -------------------------------------------------------------------------
     def put_estimate(self, campaign_id: str, robot_id: str, estimator: str, body: dict) -> None:
@@ -400,11 +403,8 @@ class Store:
             )
 
     def estimates(self, campaign_id: str, robot_id: str) -> dict[str, dict]:
-        rows = self._query(
-            "SELECT estimator, body FROM estimates WHERE campaign_id=? AND robot_id=?",
-            (campaign_id, robot_id),
-        )
-        return {name: json.loads(body) for name, body in rows}
+        sql = "SELECT estimator, body FROM estimates WHERE campaign_id=? AND robot_id=?"
+        return {name: json.loads(body) for name, body in self._query(sql, (campaign_id, robot_id))}
 
     # --- parameter versions ----------------------------------------------------------------
     def approve_params(
@@ -464,12 +464,8 @@ class Store:
         return [ParamsRow(*r[:6], validate(json.loads(r[6]))) for r in rows]
 
     def param_robots(self, fleet: str) -> list[str]:
-        return [
-            r[0]
-            for r in self._query(
-                "SELECT DISTINCT robot_id FROM params WHERE fleet=? ORDER BY robot_id", (fleet,)
-            )
-        ]
+        sql = "SELECT DISTINCT robot_id FROM params WHERE fleet=? ORDER BY robot_id"
+        return [r[0] for r in self._query(sql, (fleet,))]
 
     def rollback_params(self, fleet: str, robot_id: str) -> RobotParams:
         """Re-approve the version before the newest as a new version (provenance ``rollback``).

@@ -24,6 +24,7 @@ from typing import Protocol, TextIO
 import msgspec
 
 from odocal.coordinator.campaign.plan import RunSpec
+from odocal.coordinator.campaign.retry import Outcome
 from odocal.coordinator.campaign.track_pool import TrackSlot
 from odocal.schemas.bus import EndOffsetMM, HeadingDeg, RunId
 
@@ -49,6 +50,30 @@ class Operator(Protocol):
     def place(self, spec: RunSpec, slot: TrackSlot) -> None: ...
 
     def measure(self, spec: RunSpec) -> MeasurementRecord | None: ...
+
+
+class StartPolicy(Protocol):
+    """How each try of a run starts: ``start`` readies the robot (asking a person, or not) and
+    says whether it waits for its button; ``failed`` hears of every try that did not complete
+    (``outcome.kind`` ``failed``: it started; ``refused``: it never did)."""
+
+    def start(self, spec: RunSpec, slot: TrackSlot) -> bool: ...
+
+    def failed(self, spec: RunSpec, outcome: Outcome) -> None: ...
+
+
+class AttendedStart:
+    """Every try starts with a placement by the operator (the attended protocol)."""
+
+    def __init__(self, operator: Operator) -> None:
+        self.operator = operator
+
+    def start(self, spec: RunSpec, slot: TrackSlot) -> bool:
+        self.operator.place(spec, slot)
+        return self.operator.wants_button
+
+    def failed(self, spec: RunSpec, outcome: Outcome) -> None:
+        return None
 
 
 class AutoOperator:
@@ -100,6 +125,12 @@ class TerminalOperator:
 
     def place(self, spec: RunSpec, slot: TrackSlot) -> None:
         start = "press its button A" if self.wants_button else "press Enter here"
+        if slot.kind == "station":
+            self._ask(
+                f"\n>>> Put robot {spec.robot_id} on {slot} {station_mark(spec)} (run "
+                f"{spec.run_id}). Then {start}. [Enter when placed] "
+            )
+            return
         self._ask(
             f"\n>>> Put robot {spec.robot_id} on {slot} for run {spec.run_id}: "
             f"{spec.procedure}, direction {spec.direction.upper()}"
@@ -122,6 +153,15 @@ class TerminalOperator:
                 self._out.write("    need three numbers: x_mm y_mm theta_deg\n")
                 continue
             return MeasurementRecord(spec.robot_id, spec.run_id, x, y, th)
+
+
+def station_mark(spec: RunSpec) -> str:
+    """Where on a station a person puts a robot for ``spec`` (its printed start mark)."""
+    if spec.procedure == "umbmark_target":
+        return "at S, the UMBmark start cross, facing the pose target"
+    if spec.procedure == "circuit" and spec.direction == "cw":
+        return "at the CW start: on the far straight's line, before T3, heading towards T3"
+    return "at the start mark: the robot outline on the approach line, arrow towards T0"
 
 
 def load_measurements(path: str | Path) -> list[MeasurementRecord]:

@@ -9,6 +9,10 @@ robot is marked failed with the reason and the others carry on. Everything is wr
 :class:`~odocal.coordinator.store.Store` before it is acted on: results and events by the bus
 hooks as they arrive, run states by the workers.
 
+The walk of one robot is :meth:`CampaignRunner.attended_walk` unless :attr:`~CampaignRunner.walk`
+is replaced (the hands-off chain, :mod:`~odocal.coordinator.campaign.hands_off`, drives its
+runs through :meth:`~CampaignRunner.do_run` with its own :class:`StartPolicy`).
+
 Resuming (``run-fleet --resume``) re-creates the workers; each skips the runs the store holds
 as ``completed`` (each exactly once), reuses stored estimates and parameter approvals, and
 redoes the rest.
@@ -26,8 +30,14 @@ from dataclasses import dataclass, field
 import msgspec
 
 from odocal.coordinator.campaign.apply import ApplyError, ParamsApplier
-from odocal.coordinator.campaign.operator import AutoOperator, Operator
-from odocal.coordinator.campaign.plan import PHASES, CampaignConfig, RunSpec, phase_runs
+from odocal.coordinator.campaign.operator import AttendedStart, AutoOperator, Operator, StartPolicy
+from odocal.coordinator.campaign.plan import (
+    CampaignConfig,
+    RunSpec,
+    campaign_runs,
+    phase_runs,
+    run_cmd,
+)
 from odocal.coordinator.campaign.result_check import result_problem
 from odocal.coordinator.campaign.retry import COMPLETED, Outcome, RetryBudget, failed, refused
 from odocal.coordinator.campaign.track_pool import TrackPool, TrackSlot
@@ -36,6 +46,7 @@ from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
 from odocal.coordinator.fleet_bus import FleetBus, RobotLost
 from odocal.coordinator.results.document import estimate_to_dict
 from odocal.coordinator.results.from_store import campaign_results, stored_runs
+from odocal.coordinator.results.hands_off import TRUTH_NOTE
 from odocal.coordinator.store import Store, StoreError
 from odocal.schemas import bus
 from odocal.schemas.params import RobotParams
@@ -113,6 +124,9 @@ class CampaignRunner:
         self.pool = TrackPool(config.tracks)
         self.applier = ParamsApplier(store, fleet_bus, fleet, campaign_id, config.estimator)
         self.progress = Progress()
+        #: one robot's walk through the campaign (``rid -> None``; raises RobotFailed)
+        self.walk: Callable[[str], None] = self.attended_walk
+        self.attended = AttendedStart(self.operator)
         self._on_change = on_change or (lambda _p: None)
         #: called once every robot's runs are over, before the results are computed
         self.on_runs_done: Callable[[], None] | None = None
@@ -155,7 +169,12 @@ class CampaignRunner:
         self.store.add_event(msg.run_id, raw)
 
     def _persist_measurement(self, msg: bus.Measurement) -> None:
-        if self._belongs(msg.run_id, msg.robot_id, "measurement"):
+        if not self._belongs(msg.run_id, msg.robot_id, "measurement"):
+            return
+        if msg.note == "truth":  # the simulator's noise-free ε: scores a pose fix, never used
+            body = {"x_mm": msg.x_mm, "y_mm": msg.y_mm, "theta_deg": msg.theta_deg}
+            self.store.put_note(self.cid, msg.robot_id, TRUTH_NOTE + msg.run_id, body)
+        else:
             self.store.add_measurement(
                 msg.run_id, msg.robot_id, msg.x_mm, msg.y_mm, msg.theta_deg, msg.source
             )
@@ -167,22 +186,19 @@ class CampaignRunner:
             self.store.create_campaign(self.cid, self.fleet, msgspec.to_builtins(self.cfg))
         for rid in self.robots:
             self.store.add_robot(self.cid, rid, truth=self.truths.get(rid))
-            for phase in PHASES:
-                if phase == "post" and not self.cfg.post_calibration:
-                    continue
-                for spec in phase_runs(self.cfg, self.cid, rid, phase):
-                    self.store.plan_run(
-                        spec.run_id,
-                        self.cid,
-                        rid,
-                        phase,
-                        spec.procedure,
-                        spec.direction,
-                        spec.ordinal,
-                    )
+            for spec in campaign_runs(self.cfg, self.cid, rid):
+                self.store.plan_run(
+                    spec.run_id,
+                    self.cid,
+                    rid,
+                    spec.phase,
+                    spec.procedure,
+                    spec.direction,
+                    spec.ordinal,
+                )
         rows = self.store.runs(self.cid)
         self.progress.runs_total = len(rows)
-        self.progress.runs_done = sum(r.status == "completed" for r in rows)
+        self.progress.runs_done = sum(r.status in ("completed", "skipped") for r in rows)
 
     def run(self) -> dict:
         """Run every robot to the end; return ``results.json``'s content."""
@@ -222,7 +238,7 @@ class CampaignRunner:
     def stopped(self) -> bool:
         return self._stop.is_set()
 
-    def _check_stop(self) -> None:
+    def check_stop(self) -> None:
         if self._stop.is_set():
             raise CampaignStopped("campaign stopped")
 
@@ -231,15 +247,7 @@ class CampaignRunner:
             row = next(r for r in self.store.robots(self.cid) if r["robot_id"] == rid)
             if row["status"] == "calibrated":
                 return
-            self._phase(rid, "baseline")
-            self._phase(rid, "calibration")
-            self._set(rid, "estimate")
-            estimates = self._estimate(rid)
-            self._set(rid, "apply")
-            self._apply(rid, estimates)
-            if self.cfg.post_calibration:
-                self._phase(rid, "post")
-            self._set(rid, "calibrated")
+            self.walk(rid)
         except StoreError as exc:
             # the store cannot be written (disk full, read-only): stop everything cleanly;
             # SQLite's atomic commits left nothing half-written, and --resume continues
@@ -254,12 +262,24 @@ class CampaignRunner:
                 log.info("robot %s: stopped with the campaign (resumable)", rid)
                 return
             log.error("robot %s failed: %s", rid, exc)
-            self._set(rid, "failed", str(exc))
+            self.set_status(rid, "failed", str(exc))
         except Exception as exc:  # noqa: BLE001 - one robot's bug must not stop the fleet
             log.exception("robot %s: unexpected error", rid)
-            self._set(rid, "failed", f"internal error: {exc!r}")
+            self.set_status(rid, "failed", f"internal error: {exc!r}")
 
-    def _set(self, rid: str, status: str, reason: str = "") -> None:
+    def attended_walk(self, rid: str) -> None:
+        """The seed's protocol for one robot: each run on a track of its kind."""
+        self._phase(rid, "baseline")
+        self._phase(rid, "calibration")
+        self.set_status(rid, "estimate")
+        estimates = self.estimate(rid)
+        self.set_status(rid, "apply")
+        self.apply(rid, estimates)
+        if self.cfg.post_calibration:
+            self._phase(rid, "post")
+        self.set_status(rid, "calibrated")
+
+    def set_status(self, rid: str, status: str, reason: str = "") -> None:
         self.store.set_robot_status(self.cid, rid, status, reason)
         self.progress.set_phase(rid, status)
         self._changed()
@@ -290,35 +310,50 @@ class CampaignRunner:
 
     # --- runs --------------------------------------------------------------------------------
     def _phase(self, rid: str, phase: str) -> None:
-        self._set(rid, phase)
+        self.set_status(rid, phase)
         done = {r.run_id for r in self.store.runs(self.cid, rid, phase, status="completed")}
         pending = [s for s in phase_runs(self.cfg, self.cid, rid, phase) if s.run_id not in done]
         while pending:
-            self._check_stop()
+            self.check_stop()
             kinds = list(dict.fromkeys(s.track for s in pending))
             slot = self.pool.acquire(kinds, timeout=1.0)
             if slot is None:
                 continue
             spec = next(s for s in pending if s.track == slot.kind)
             try:
-                self._do_run(spec, slot)
+                self.do_run(spec, slot)
             finally:
                 self.pool.release(slot)
             pending.remove(spec)
 
-    def _in_force(self, rid: str) -> RobotParams | None:
+    def in_force(self, rid: str) -> RobotParams | None:
         p = self.bus.params_in_force(rid)
         if p is None:
             info = self.bus.info(rid)
             p = info.params if info is not None else None
         return p
 
-    def _do_run(self, spec: RunSpec, slot: TrackSlot) -> None:
-        """Try ``spec`` until it completes or its :class:`RetryBudget` is spent."""
-        budget = RetryBudget(self.cfg.max_attempts)
+    def do_run(
+        self,
+        spec: RunSpec,
+        slot: TrackSlot,
+        *,
+        starts: StartPolicy | None = None,
+        check: Callable[[RunSpec, bus.RunResult], str] | None = None,
+        max_attempts: int | None = None,
+    ) -> None:
+        """Try ``spec`` until it completes or its :class:`RetryBudget` is spent (then the run
+        is ``failed`` and :class:`RobotFailed` raised).
+
+        ``starts`` readies each try (default :class:`AttendedStart`); ``check`` judges a
+        completed result beyond :func:`result_problem` (``""``: usable); ``max_attempts``
+        overrides the campaign's.
+        """
+        starts = starts or self.attended
+        budget = RetryBudget(max_attempts or self.cfg.max_attempts)
         while not budget.exhausted:
-            self._check_stop()
-            outcome = self._attempt(spec, slot)
+            self.check_stop()
+            outcome = self._attempt(spec, slot, starts, check)
             if outcome.kind == "completed":
                 return
             if self._stop.is_set():
@@ -333,19 +368,26 @@ class CampaignRunner:
                 log.warning("%s: %s; not an attempt, retrying", spec.run_id, outcome.reason)
             if outcome.kind == "refused":
                 self._after_refusal(spec, outcome, costly)
+            starts.failed(spec, outcome)
         last = budget.last.reason if budget.last else ""
         self.store.abort_run(spec.run_id, last, final=True)
-        raise RobotFailed(f"{spec.run_id}: {self.cfg.max_attempts} attempts failed, last: {last}")
+        raise RobotFailed(f"{spec.run_id}: {budget.attempts} attempts failed, last: {last}")
 
-    def _attempt(self, spec: RunSpec, slot: TrackSlot) -> Outcome:
-        """One try of ``spec``: place the robot, start the run, wait for its result."""
+    def skip(self, spec: RunSpec, reason: str) -> None:
+        """Leave a planned run undone for good, saying why (it counts as over)."""
+        self.store.abort_run(spec.run_id, reason, skipped=True)
+        self.progress.run_done()
+        self._changed()
+
+    def _attempt(self, spec: RunSpec, slot: TrackSlot, starts: StartPolicy, check) -> Outcome:
+        """One try of ``spec``: ready the robot, start the run, wait for its result."""
         rid, run_id = spec.robot_id, spec.run_id
         if not self.bus.wait_alive(rid, self.reconnect_timeout_s):
             raise RobotFailed(f"agent not on the bus for {self.reconnect_timeout_s:.0f} s")
-        self.operator.place(spec, slot)
-        params = self._in_force(rid)
+        button = starts.start(spec, slot)
+        params = self.in_force(rid)
         self.store.start_run(run_id, params.version if params else None)
-        reply = self.bus.run(rid, self._run_cmd(spec))
+        reply = self.bus.run(rid, run_cmd(spec, self.cfg, button))
         if reply.status != "accepted":
             return refused(reply.code, reply.reason)
         try:
@@ -360,7 +402,7 @@ class CampaignRunner:
             return failed(f"no result within {self.cfg.run_timeout_s:.0f} s")
         if result.status != "completed":
             return failed(f"aborted: {result.abort_reason or 'unknown'}")
-        problem = result_problem(result)
+        problem = result_problem(result) or (check(spec, result) if check else "")
         if problem:
             return failed(f"unusable result: {problem}")
         if spec.procedure == "umbmark" and not self._measured(spec):
@@ -369,18 +411,6 @@ class CampaignRunner:
             self.progress.run_done()
             self._changed()
         return COMPLETED
-
-    def _run_cmd(self, spec: RunSpec) -> bus.RunCmd:
-        return bus.RunCmd(
-            run_id=spec.run_id,
-            procedure=spec.procedure,
-            direction=spec.direction,
-            laps=spec.laps,
-            speed_mm_s=self.cfg.speed_mm_s,
-            size_mm=spec.size_mm,
-            telemetry_period_ms=self.cfg.telemetry_period_ms,
-            start_on_button=self.operator.wants_button,
-        )
 
     def _after_refusal(self, spec: RunSpec, outcome: Outcome, costly: bool) -> None:
         """Make the robot ready for the next try after a refusal."""
@@ -393,7 +423,7 @@ class CampaignRunner:
         if costly or not outcome.robot_away:
             return
         if not self._wait_reachable(rid, self.reconnect_timeout_s):
-            self._check_stop()
+            self.check_stop()
             raise RobotFailed(
                 f"{spec.run_id}: {outcome.reason}, and not back within "
                 f"{self.reconnect_timeout_s:.0f} s"
@@ -434,7 +464,7 @@ class CampaignRunner:
     def stored_runs(self, rid: str) -> list[StoredRun]:
         return stored_runs(self.store, self.cid, rid)
 
-    def _estimate(self, rid: str) -> dict:
+    def estimate(self, rid: str) -> dict:
         stored = self.store.estimates(self.cid, rid)
         if stored:
             return stored
@@ -451,8 +481,8 @@ class CampaignRunner:
             self.store.put_estimate(self.cid, rid, name, estimate_to_dict(e))
         return self.store.estimates(self.cid, rid)
 
-    def _apply(self, rid: str, estimates: dict) -> RobotParams:
-        current = self._in_force(rid)
+    def apply(self, rid: str, estimates: dict) -> RobotParams:
+        current = self.in_force(rid)
         if current is None:
             raise RobotFailed("parameters in force unknown (no info reply)")
         try:

@@ -27,6 +27,7 @@ from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
 from odocal.coordinator.estimation.print_check import PrintCheckInput, strip_over_circuit
 from odocal.coordinator.estimation.records import PARAM_NAMES, DimensionEstimate, RobotRuns
 from odocal.coordinator.estimation.separation import centroid_separation
+from odocal.coordinator.results.hands_off import pose_fix_errors, source_fields
 from odocal.schemas.params import RobotParams
 
 RESULTS_SCHEMA = "odocal.CampaignResults/1"
@@ -54,15 +55,55 @@ def _finite(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def phase_summary(runs: Sequence[StoredRun], phase: str) -> tuple[dict, RobotRuns]:
-    """``({"linear_error_mm": [...], "umbmark": {"cw": [[x, y, θ°]...], ...}}, the runs)``."""
+def _umbmark_point(s: StoredRun) -> tuple[list[float], str] | None:
+    """A UMBmark run's end error ``[x, y, θ°]`` (start frame) and its source, if measured."""
+    if s.result.procedure == "umbmark" and s.measurement is not None:
+        m = s.measurement
+        return [m["x_mm"], m["y_mm"], m["theta_deg"]], m["source"]
+    if s.result.procedure == "umbmark_target":
+        from odocal.coordinator.estimation.line_target import (
+            LineTargetError,
+            line_target_measurement,
+        )
+
+        try:
+            m = line_target_measurement(s.result)
+        except LineTargetError:
+            return None
+        return [m.x_mm, m.y_mm, m.theta_deg], "line_target"
+    return None
+
+
+def phase_summary(
+    runs: Sequence[StoredRun],
+    phase: str,
+    *,
+    hands_off: bool = False,
+    truths: Mapping[str, Mapping] | None = None,
+) -> tuple[dict, RobotRuns]:
+    """``({"linear_error_mm": [...], "umbmark": {"cw": [[x, y, θ°]...], ...}}, the runs)``.
+
+    ``umbmark`` also has the measurements' ``source`` and, for line-target runs with a truth
+    (``truths``: run id → the simulator's ε), the pose fix's error
+    (:mod:`~odocal.coordinator.results.hands_off`). Hands-off the linear samples are the
+    circuits' straights: the calibration circuits' for ``baseline`` (driven on the parameters
+    in force before calibration), the post circuits' for ``post``.
+    """
     camp = robot_runs(runs, [phase])
-    out: dict = {"linear_error_mm": [lr.error_mm for lr in camp.linears]}
+    out: dict = {"linear_error_mm": [lr.error_mm for lr in _linears(runs, phase, hands_off)]}
     umb: dict = {"cw": [], "ccw": []}
+    sources, pairs = [], []
     for s in runs:
-        if s.phase == phase and s.result.procedure == "umbmark" and s.measurement is not None:
-            m = s.measurement
-            umb[s.result.direction].append([m["x_mm"], m["y_mm"], m["theta_deg"]])
+        got = _umbmark_point(s) if s.phase == phase else None
+        if got is None:
+            continue
+        umb[s.result.direction].append(got[0])
+        sources.append(got[1])
+        truth = (truths or {}).get(s.result.run_id)
+        if truth is not None and got[1] == "line_target":
+            pairs.append((got[0], truth))
+    umb.update(source_fields(sources))
+    umb.update(pose_fix_errors(pairs))
     if camp.umbmarks:
         summ = umbmark.summarize(list(camp.umbmarks))
         umb["e_max_syst_mm"] = _finite(summ.e_max_syst_mm)
@@ -70,6 +111,17 @@ def phase_summary(runs: Sequence[StoredRun], phase: str) -> tuple[dict, RobotRun
         umb["r_ccw_mm"] = _finite(summ.r_ccw)
     out["umbmark"] = umb
     return out, camp
+
+
+def _linears(runs: Sequence[StoredRun], phase: str, hands_off: bool) -> list:
+    """The phase's linear samples (see :func:`phase_summary`)."""
+    if not hands_off:
+        return list(robot_runs(runs, [phase]).linears)
+    from odocal.coordinator.estimation.inputs import linears_from_circuits
+
+    source = "calibration" if phase == "baseline" else phase
+    circuits = [s.result for s in runs if s.phase == source and s.result.procedure == "circuit"]
+    return [lr for r in circuits for lr in linears_from_circuits(r)]
 
 
 def robot_tests(base: RobotRuns, post: RobotRuns, base_phase: dict, post_phase: dict) -> dict:

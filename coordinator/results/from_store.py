@@ -8,12 +8,14 @@ and the fleet section are still computed, so results.json and the report are alw
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from collections.abc import Mapping
 
 from odocal.coordinator.estimation.fleet import FleetPrior, RobotDimensions
 from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
 from odocal.coordinator.estimation.records import PARAM_NAMES
 from odocal.coordinator.estimation.seed import seed_estimate
+from odocal.coordinator.results import hands_off as H
 from odocal.coordinator.results.document import (
     applied_dimensions,
     fleet_section,
@@ -51,8 +53,17 @@ def fleet_prior(config: Mapping) -> FleetPrior:
 class RobotEntry:
     """One robot's part of results.json, and what the fleet section needs of it."""
 
-    def __init__(self, store: Store, cid: str, fleet: str, row: Mapping, arc_radius_mm: float):
+    def __init__(
+        self,
+        store: Store,
+        cid: str,
+        fleet: str,
+        row: Mapping,
+        arc_radius_mm: float,
+        hands_off: bool = False,
+    ):
         self.rid = row["robot_id"]
+        self.hands_off = hands_off
         self.applied: RobotDimensions | None = None
         self.per_run: dict[str, list[float]] | None = None
         try:
@@ -71,8 +82,14 @@ class RobotEntry:
     def _build(self, store: Store, cid: str, fleet: str, row: Mapping, arc_radius_mm: float):
         rid = self.rid
         runs = stored_runs(store, cid, rid)
-        base_phase, base = phase_summary(runs, "baseline")
-        post_phase, post = phase_summary(runs, "post")
+        notes = store.notes(cid, rid)
+        truths = {k[len(H.TRUTH_NOTE) :]: v for k, v in notes.items() if k.startswith(H.TRUTH_NOTE)}
+        base_phase, base = phase_summary(runs, "baseline", hands_off=self.hands_off, truths=truths)
+        post_phase, post = phase_summary(runs, "post", hands_off=self.hands_off, truths=truths)
+        for label, phase in (("baseline", base_phase), ("post", post_phase)):
+            why = H.not_measured(notes, label)
+            if why is not None:
+                phase["umbmark"]["not_measured"] = why
         estimates = store.estimates(cid, rid)
         hist = [p for p in store.params_history(fleet, rid) if p.campaign_id == cid]
         nominal = next((r.result.params for r in runs if r.phase == "baseline"), None)
@@ -98,17 +115,40 @@ class RobotEntry:
             "truth": row["truth"],
             "phases": {"baseline": base_phase, "calibrated": post_phase},
             "tests": robot_tests(base, post, base_phase, post_phase),
+            **self._effort(store, cid, runs, notes),
+        }
+
+    def _effort(self, store: Store, cid: str, runs: list[StoredRun], notes: dict) -> dict:
+        """``operator_actions``, ``robot_time_s`` and the run counts (:mod:`.hands_off`)."""
+        rows = store.runs(cid, self.rid)
+        unfinished = [
+            bus.decode(r.result, bus.RunResult)
+            for r in rows
+            if r.status != "completed" and r.result
+        ]
+        by_person = sum(
+            1 for s in runs if s.measurement and s.measurement["source"] in H.PERSON_SOURCES
+        )
+        actions = H.action_counts(notes, self.hands_off, sum(r.attempt for r in rows), by_person)
+        status = Counter(r.status for r in rows)
+        return {
+            "operator_actions": actions,
+            "robot_time_s": H.robot_time_s([s.result for s in runs] + unfinished),
             "runs": {
-                "completed": len(runs),
-                "failed": len(store.runs(cid, rid, status="failed")),
+                "completed": status["completed"],
+                "failed": status["failed"],
+                "skipped": status["skipped"],
             },
         }
 
 
 def campaign_results(store: Store, cid: str, fleet: str, arc_radius_mm: float = 150.0) -> dict:
     """``results.json``'s content from what the store holds (also for ``report CAMPAIGN``)."""
-    entries = [RobotEntry(store, cid, fleet, row, arc_radius_mm) for row in store.robots(cid)]
     config = (store.campaign(cid) or {}).get("config") or {}
+    hands_off = bool(config.get("hands_off", False))
+    entries = [
+        RobotEntry(store, cid, fleet, row, arc_radius_mm, hands_off) for row in store.robots(cid)
+    ]
     fleet_part = fleet_section(
         {e.rid: e.applied for e in entries if e.applied is not None},
         {e.rid: e.per_run for e in entries if e.per_run is not None},

@@ -1,0 +1,219 @@
+r"""Where a hands-off robot stands between runs, how it gets to the next start, and whether the
+pose target can catch its UMBmark.
+
+Poses here are axle poses ``(x, y, θ)`` (mm, mm, rad) in the **target frame** of
+:mod:`odocal.schemas.station` (origin S, x towards the target, y to the left), unless named
+otherwise. The station frame (the circuit's) maps to it by
+
+.. math:: x_t = -(x_s + a), \quad y_t = -y_s, \quad \theta_t = \theta_s - \pi
+
+with a the approach (T0 to S).
+
+A ``move`` is three legs on odometry (:class:`Move`): a turn on the spot to face the goal
+point, a straight leg to it, a final turn to the goal heading. From a rest pose
+:math:`(x, y, \theta)` to a goal :math:`(x_g, y_g, \theta_g)`:
+
+.. math::
+
+    \beta = \operatorname{atan2}(y_g - y, x_g - x), \quad
+    \text{turn} = \operatorname{wrap}(\beta - \theta), \quad
+    d = \lVert (x_g - x, y_g - y) \rVert, \quad
+    \text{final} = \operatorname{wrap}(\theta_g - \beta).
+
+Below :data:`MIN_LEG_MM` of distance the straight leg is dropped and one turn does it all.
+The robot drives it on the parameters in force, so it lands within a few per cent of the goal:
+enough, because the next run needs a start only inside the target's capture range (the pose
+fix measures where it really starts).
+
+Capture (:func:`capture_check`): the pose target catches a robot whose search starts within
+:data:`CAPTURE` (|x|, |y| ≤ 200 mm, |θ| ≤ 15°, target frame: the range over which every
+sensor meets the lines in order, :mod:`odocal.schemas.station`). A UMBmark started at
+:data:`UMBMARK_START` with classic error ε ends at :math:`\text{start} \oplus \varepsilon`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from odocal.schemas import bus
+
+#: Where the host sends a robot before an ``umbmark_target`` (target frame, 30 mm before S).
+UMBMARK_START = (-30.0, 0.0, 0.0)
+#: Where the host sends a robot before the post circuits: on the approach line, heading +x of
+#: the station (target frame; station (−280, 0, 0) with the default approach).
+APPROACH_POSE = (-20.0, 0.0, math.pi)
+#: A straight leg shorter than this is not driven (mm).
+MIN_LEG_MM = 5.0
+#: Longest straight leg a ``move`` may have (the bus contract's bound, mm).
+MAX_LEG_MM = 5000
+#: Overrun past the last tick assumed when a circuit result does not say (mm).
+NOMINAL_OVERRUN_MM = 30.0
+#: Where the axle is when a tick fires: behind the tick's centre by the sensors' forward offset
+#: (38 mm, the default scenario's and the 3pi+'s) plus half the tick's width (9.5 mm).
+TICK_LEAD_MM = 47.5
+
+
+@dataclass(frozen=True)
+class CaptureRange:
+    """Search starts the pose target catches (target frame): |x|, |y| and |θ| bounds."""
+
+    x_mm: float = 200.0
+    y_mm: float = 200.0
+    theta_deg: float = 15.0
+
+
+CAPTURE = CaptureRange()
+
+
+@dataclass(frozen=True)
+class Move:
+    """The three legs of a ``move`` run: degrees CCW positive, millimetres forward."""
+
+    turn_deg: float
+    distance_mm: int
+    final_turn_deg: float
+
+    @property
+    def needed(self) -> bool:
+        """Anything to drive at all (a zero part is skipped by the robot)."""
+        return bool(self.distance_mm) or abs(self.turn_deg) + abs(self.final_turn_deg) >= 0.01
+
+
+def wrap_deg(a: float) -> float:
+    """An angle in degrees wrapped to (−180, 180]."""
+    w = math.fmod(a, 360.0)
+    if w <= -180.0:
+        w += 360.0
+    elif w > 180.0:
+        w -= 360.0
+    return w
+
+
+def plan_move(rest: Sequence[float], goal: Sequence[float]) -> Move:
+    """The :class:`Move` from ``rest`` to ``goal`` (see the module docstring; centidegrees and
+    whole millimetres, as the robot takes them)."""
+    x, y, th = (float(v) for v in rest)
+    gx, gy, gth = (float(v) for v in goal)
+    d = math.hypot(gx - x, gy - y)
+    if d < MIN_LEG_MM:
+        return Move(0.0, 0, round(wrap_deg(math.degrees(gth - th)), 2))
+    beta = math.atan2(gy - y, gx - x)
+    return Move(
+        round(wrap_deg(math.degrees(beta - th)), 2),
+        min(MAX_LEG_MM, round(d)),
+        round(wrap_deg(math.degrees(gth - beta)), 2),
+    )
+
+
+def move_end(start: Sequence[float], move: Move) -> tuple[float, float, float]:
+    """Where ``move`` takes a robot from ``start`` if it drives it exactly."""
+    x, y, th = (float(v) for v in start)
+    th += math.radians(move.turn_deg)
+    x, y = x + move.distance_mm * math.cos(th), y + move.distance_mm * math.sin(th)
+    th += math.radians(move.final_turn_deg)
+    return x, y, math.atan2(math.sin(th), math.cos(th))
+
+
+def station_to_target(pose: Sequence[float], approach_mm: float) -> tuple[float, float, float]:
+    """A station-frame pose in the target frame (module docstring)."""
+    x, y, th = (float(v) for v in pose)
+    t = th - math.pi
+    return -(x + approach_mm), -y, math.atan2(math.sin(t), math.cos(t))
+
+
+def overrun_mm(result: bus.RunResult) -> float | None:
+    """How far the robot drove past the circuit's last tick (odometry on the parameters in
+    force: the mean of both wheels' counts since the tick), or ``None`` if the result lacks
+    the ticks, the final counts or the parameters."""
+    p = result.params
+    if not result.ticks or result.counts_end_left is None or result.counts_end_right is None:
+        return None
+    if p is None:
+        return None
+    last = result.ticks[-1]
+    dl = (result.counts_end_left - last.counts_left) * p.wheel_radius_left_mm
+    dr = (result.counts_end_right - last.counts_right) * p.wheel_radius_right_mm
+    return math.pi * (dl + dr) / p.counts_per_rev
+
+
+def after_circuit(
+    direction: str, overrun: float | None, approach_mm: float, circuit_y_mm: float
+) -> tuple[float, float, float]:
+    """Where a circuit leaves the robot (target frame): past its last tick, heading −x of the
+    station — past T0 on straight 1 (``cw``) or past T3 on straight 2 at ``circuit_y_mm``
+    (``ccw``). The sensors fire the tick :data:`TICK_LEAD_MM` ahead of the axle; a few
+    millimetres either way do not matter (a ``move`` only has to land inside the capture
+    range)."""
+    run = NOMINAL_OVERRUN_MM if overrun is None else max(0.0, overrun)
+    y = 0.0 if direction == "cw" else circuit_y_mm
+    return station_to_target((TICK_LEAD_MM - run, y, math.pi), approach_mm)
+
+
+@dataclass(frozen=True)
+class CaptureCheck:
+    """Whether the pose target can catch a robot's UMBmarks, from a prediction.
+
+    ``predicted``: direction → the classic end error ε (x mm, y mm, θ degrees) predicted for
+    the parameters in force; ``search_start``: where that leaves the robot (target frame,
+    x mm, y mm, θ degrees); ``reason``: why not, ``""`` when every direction is caught.
+    """
+
+    predicted: Mapping[str, tuple[float, float, float]]
+    search_start: Mapping[str, tuple[float, float, float]]
+    reason: str
+
+    @property
+    def measurable(self) -> bool:
+        return not self.reason
+
+    def as_dict(self) -> dict:
+        return {
+            "measurable": self.measurable,
+            "reason": self.reason,
+            "predicted_error": {d: list(v) for d, v in self.predicted.items()},
+            "predicted_search_start": {d: list(v) for d, v in self.search_start.items()},
+            "capture": {"x_mm": CAPTURE.x_mm, "y_mm": CAPTURE.y_mm,
+                        "theta_deg": CAPTURE.theta_deg},
+            "start": list(UMBMARK_START[:2]) + [math.degrees(UMBMARK_START[2])],
+        }  # fmt: skip
+
+
+def capture_check(
+    predicted: Mapping[str, Sequence[float]],
+    start: Sequence[float] = UMBMARK_START,
+    capture: CaptureRange = CAPTURE,
+) -> CaptureCheck:
+    r"""Compose each direction's predicted ε with ``start`` and test it against ``capture``.
+
+    The search starts at :math:`s \oplus \varepsilon`:
+    :math:`x = s_x + \varepsilon_x\cos s_\theta - \varepsilon_y\sin s_\theta`, likewise y, and
+    :math:`\theta = s_\theta + \varepsilon_\theta`.
+    """
+    sx, sy, sth = (float(v) for v in start)
+    ends: dict[str, tuple[float, float, float]] = {}
+    bad = []
+    for d, eps in predicted.items():
+        ex, ey, eth = (float(v) for v in eps)
+        x = sx + ex * math.cos(sth) - ey * math.sin(sth)
+        y = sy + ex * math.sin(sth) + ey * math.cos(sth)
+        th = wrap_deg(math.degrees(sth) + eth)
+        ends[d] = (x, y, th)
+        out = []
+        if abs(x) > capture.x_mm:
+            out.append(f"x {x:+.0f} mm")
+        if abs(y) > capture.y_mm:
+            out.append(f"y {y:+.0f} mm")
+        if abs(th) > capture.theta_deg:
+            out.append(f"θ {th:+.1f}°")
+        if out:
+            bad.append(f"{d.upper()}: {', '.join(out)}")
+    reason = ""
+    if bad:
+        reason = (
+            "not measurable hands-off: the predicted search start lies outside the pose "
+            f"target's capture (|x|, |y| ≤ {capture.x_mm:.0f} mm, |θ| ≤ {capture.theta_deg:.0f}°)"
+            f": {'; '.join(bad)}"
+        )
+    return CaptureCheck({d: tuple(float(v) for v in e) for d, e in predicted.items()}, ends, reason)
