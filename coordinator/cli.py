@@ -43,7 +43,6 @@ def _run_fleet_parser(sub) -> None:
         "(baseline linear + UMBmark, calibration circuit, estimate, apply, post-calibration), "
         "persist everything, write results.json and report.md.",
     )
-    d = CampaignConfig()
     g = p.add_argument_group("robots")
     g.add_argument("--fleet", default="default", help="fleet name (default: %(default)s)")
     g.add_argument("--expect", type=int, help="wait for N robots (and calibrate at most N)")
@@ -63,7 +62,18 @@ def _run_fleet_parser(sub) -> None:
         help="start a simulated fleet on loopback (a scenario file, or N default robots)",
     )
     g.add_argument("--resume", metavar="CAMPAIGN", help="continue a campaign from the store")
-    c = p.add_argument_group("campaign (defaults: the seed's)")
+    _campaign_options(p.add_argument_group("campaign (defaults: the seed's)"))
+    o = p.add_argument_group("output")
+    o.add_argument("--out", default=DEFAULT_OUT, help="output directory (default: %(default)s)")
+    o.add_argument("--store", help="store file (default: OUT/odocal.sqlite)")
+    o.add_argument("--quiet", action="store_true", help="no progress display")
+    add_rerun_arguments(p)
+    zsession.add_zenoh_arguments(p, default_connect=(), default_listen=(zsession.DEFAULT_ENDPOINT,))
+
+
+def _campaign_options(c) -> None:
+    """``run-fleet``'s campaign options (defaults: :class:`CampaignConfig`'s)."""
+    d = CampaignConfig()
     c.add_argument("--linear-runs", type=int, default=d.linear_runs)
     c.add_argument(
         "--umbmark-runs", type=int, default=d.umbmark_runs_per_direction, help="per direction"
@@ -123,12 +133,6 @@ def _run_fleet_parser(sub) -> None:
         help="ask nobody: robots are placed by a rig or simulator and measurements arrive on "
         "the bus (implied by --sim)",
     )
-    o = p.add_argument_group("output")
-    o.add_argument("--out", default=DEFAULT_OUT, help="output directory (default: %(default)s)")
-    o.add_argument("--store", help="store file (default: OUT/odocal.sqlite)")
-    o.add_argument("--quiet", action="store_true", help="no progress display")
-    add_rerun_arguments(p)
-    zsession.add_zenoh_arguments(p, default_connect=(), default_listen=(zsession.DEFAULT_ENDPOINT,))
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -127,3 +127,20 @@ def test_campaign_ids(store):
     store.create_campaign("c-20261212-0001", "default", {})
     assert store.next_campaign_id("20261212") == "c-20261212-0002"
     assert [c["id"] for c in store.campaigns()] == ["c-20261212-0001"]
+
+
+def test_notes_and_skipped_runs(store, tmp_path):
+    _plan(store, 2)
+    store.put_note("c-1", "A", "operator_actions", {"placements": [{"run_id": "r"}]})
+    store.put_note("c-1", "A", "truth/c-1.A.x", {"x_mm": 1.5})
+    store.put_note("c-1", "A", "truth/c-1.A.x", {"x_mm": 2.5})  # replaced, not added
+    store.put_note("c-1", "B", "truth/c-1.B.x", {"x_mm": 9.0})
+    store.abort_run("c-1.A.baseline.linear.0", "not measurable hands-off", skipped=True)
+    with Store(tmp_path / "odocal.sqlite") as again:
+        assert again.notes("c-1", "A") == {
+            "operator_actions": {"placements": [{"run_id": "r"}]},
+            "truth/c-1.A.x": {"x_mm": 2.5},
+        }
+        assert again.notes("c-2", "A") == {}
+        row = again.run("c-1.A.baseline.linear.0")
+        assert (row.status, row.reason, row.attempt) == ("skipped", "not measurable hands-off", 0)

@@ -97,12 +97,12 @@ def test_a_malformed_result_costs_an_attempt_and_is_counted_failed(tmp_path, goo
         spec = phase_runs(cfg, "c-check", "Z", "calibration")[0]
         slot = runner.pool.acquire([spec.track], 5.0)
         if good_after < cfg.max_attempts:
-            runner._do_run(spec, slot)
+            runner.do_run(spec, slot)
             row = store.run(spec.run_id)
             assert (row.status, row.attempt) == ("completed", 2)
         else:
             with pytest.raises(RobotFailed, match="2 attempts failed.*unusable result"):
-                runner._do_run(spec, slot)
+                runner.do_run(spec, slot)
             row = store.run(spec.run_id)
             assert row.status == "failed" and "straight, turn, straight" in row.reason
             assert len(store.runs("c-check", "Z", status="failed")) == 1

@@ -59,3 +59,47 @@ def test_report_command_works_on_such_a_store(tmp_path, capsys) -> None:
     assert code == 0, capsys.readouterr().err
     assert (out / "results.json").is_file() and (out / "report.md").is_file()
     assert "analysis error" in (out / "results.json").read_text()
+
+
+def test_effort_fields_attended_and_hands_off(tmp_path) -> None:
+    """``operator_actions`` and ``robot_time_s``: attended from the runs' tries and the person's
+    measurements; hands-off from what the campaign recorded asking a person."""
+    store = Store(tmp_path / "odocal.sqlite")
+    umb = msgspec.structs.replace(CIRCUIT, procedure="umbmark", segments=[], ticks=[])
+    for cid, hands_off in (("c-att", False), ("c-ho", True)):
+        store.create_campaign(cid, "lab", {"hands_off": hands_off})
+        store.add_robot(cid, "A")
+        runs = [("calibration", "circuit", "ccw", 0), ("baseline", "umbmark", "cw", 0),
+                ("baseline", "umbmark", "ccw", 0), ("baseline", "linear", "ccw", 0)]  # fmt: skip
+        for phase, proc, d, k in runs:
+            run_id = f"{cid}.A.{phase}.{proc}.{d}.0{k}"
+            store.plan_run(run_id, cid, "A", phase, proc, d, k)
+            for _ in range(2 if proc == "circuit" else 1):  # the circuit took two tries
+                store.start_run(run_id, 0)
+            res = CIRCUIT if proc == "circuit" else umb
+            res = msgspec.structs.replace(res, run_id=run_id, direction=d, procedure=proc)
+            if proc == "linear":  # its last try failed with a result: its time counts too
+                store.save_result_payload(run_id, bus.encode(res))
+                store.abort_run(run_id, "aborted: line_lost", final=True)
+                continue
+            store.complete_run(run_id, bus.encode(res))
+            if proc == "umbmark":
+                src = "line_target" if d == "ccw" else "operator"
+                store.add_measurement(run_id, "A", 1.0, 2.0, 0.5, src)
+    asked = {"placements": [{"run_id": "x", "why": "placement on the station"},
+                            {"run_id": "y", "why": "y: aborted: target_not_found"}]}  # fmt: skip
+    store.put_note("c-ho", "A", "operator_actions", asked)
+    att = campaign_results(store, "c-att", "lab")["robots"]["A"]
+    ho = campaign_results(store, "c-ho", "lab")["robots"]["A"]
+    store.close()
+    # attended: 2 + 1 + 1 + 1 tries placed, one measurement by a person
+    assert att["operator_actions"] == {"placements": 5, "measurements": 1, "confirmations": 0,
+                                       "total": 6}  # fmt: skip
+    assert ho["operator_actions"]["total"] == ho["operator_actions"]["placements"] == 2
+    assert [a["why"] for a in ho["operator_actions"]["asked"]][1].endswith("target_not_found")
+    one = (CIRCUIT.t_end_ms - CIRCUIT.t_start_ms) / 1000
+    assert att["robot_time_s"] == ho["robot_time_s"] == pytest.approx(4 * one)
+    assert att["runs"] == {"completed": 3, "failed": 1, "skipped": 0}
+    umbmark = att["phases"]["baseline"]["umbmark"]
+    assert umbmark["source"] == "mixed"
+    assert umbmark["sources"] == {"line_target": 1, "operator": 1}
