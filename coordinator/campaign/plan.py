@@ -161,9 +161,11 @@ class HandsOffPlan:
     the robot turns towards the circuit's inside); ``baseline``: a ``move`` to the UMBmark
     start before each ``umbmark_target`` (CW, CCW, …; the first from past T0, the others from
     the end fix); then estimate and apply; ``post_umbmark``: the same as the baseline, in phase
-    ``post``; ``post_circuits``: a ``move`` to the approach line, then ⌈``linear_runs`` / 2⌉
-    circuits CCW, CW, … with turn-arounds (two linear samples each: the circuit's
-    straights). Baseline linear samples are the calibration circuits' straights.
+    ``post``; ``post_circuits``: a ``move`` to the approach line, then ``linear_runs`` circuits
+    CCW, CW, … with turn-arounds. The linear samples are the circuits' first straights (T0 to
+    T1: the second starts in the arc's end and reads long by the sensors' lead): the
+    calibration circuits' for the baseline (driven on the parameters in force before), the
+    post circuits' after (one per circuit, as many as the attended protocol's linear tests).
     """
 
     calibration: tuple[RunSpec, ...]
@@ -217,7 +219,7 @@ def hands_off_plan(cfg: CampaignConfig, campaign_id: str, robot_id: str) -> Hand
     post_circ: list[RunSpec] = []
     if cfg.post_calibration:
         post_umb = _umbmarks(cfg, cid, rid, "post")
-        circuits = _circuits(cfg, cid, rid, "post", -(-cfg.linear_runs // 2))
+        circuits = _circuits(cfg, cid, rid, "post", cfg.linear_runs)
         if circuits:
             n_moves = sum(s.procedure == "move" for s in post_umb)
             post_circ = [RunSpec(cid, rid, "post", "move", "ccw", n_moves, station=True), *circuits]

@@ -120,8 +120,7 @@ def _linears(runs: Sequence[StoredRun], phase: str, hands_off: bool) -> list:
     from odocal.coordinator.estimation.inputs import linears_from_circuits
 
     source = "calibration" if phase == "baseline" else phase
-    circuits = [s.result for s in runs if s.phase == source and s.result.procedure == "circuit"]
-    return [lr for r in circuits for lr in linears_from_circuits(r)]
+    return list(linears_from_circuits(s.result for s in runs if s.phase == source))
 
 
 def robot_tests(base: RobotRuns, post: RobotRuns, base_phase: dict, post_phase: dict) -> dict:

@@ -174,6 +174,7 @@ def _markdown(results: dict) -> str:
     out += _dimensions_section(robots)
     out += _linear_section(robots)
     out += _umbmark_section(robots)
+    out += _effort_section(robots)
     out += _statistics_section(robots, results.get("fleet", {}))
     out += _fleet_section(results.get("fleet", {}))
     out += _appendix_section(robots, results.get("fleet", {}))
@@ -254,6 +255,42 @@ def _umbmark_section(robots: dict) -> list[str]:
         a = _umb(robots[rid], "calibrated").get("e_max_syst_mm")
         ratio = b / a if a and b else None
         out.append(f"| {rid} | {fmt(b, 1)} | {fmt(a, 1)} | {fmt(ratio, 1)} |")
+    return out
+
+
+def _effort_section(robots: dict) -> list[str]:
+    """What a person did per robot, the robot's time on the tracks, where its UMBmark end
+    poses came from and (simulation, hands-off) how far the pose fix was from the truth."""
+    out = ["", "## Operator actions, robot time, UMBmark measurements", ""]
+    out += [
+        "| robot | placements | measurements | confirmations | total | robot time (s) "
+        "| source before | pose fix before (mm / °) | source after | pose fix after (mm / °) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    notes = []
+    for rid in sorted(robots):
+        r = robots[rid]
+        a = r.get("operator_actions") or {}
+        cells = [str(a.get(k, "–")) for k in ("placements", "measurements", "confirmations")]
+        cells += [str(a.get("total", "–")), fmt(r.get("robot_time_s"), 0)]
+        for phase in ("baseline", "calibrated"):
+            u = _umb(r, phase)
+            err = u.get("pose_fix_error_mm")
+            fix = (
+                f"{fmt(err, 2)} / {fmt(u.get('pose_fix_error_deg'), 3)}" if err is not None else "–"
+            )
+            cells += [u.get("source") or "–", fix]
+            if u.get("not_measured"):
+                notes.append(f"- {rid}, {phase}: {u['not_measured'].get('reason', '')}")
+        out.append(f"| {rid} | " + " | ".join(cells) + " |")
+    asked = [
+        f"- {rid}: asked for {x.get('run_id')} ({x.get('why')})"
+        for rid in sorted(robots)
+        for x in (robots[rid].get("operator_actions") or {}).get("asked") or []
+        if not str(x.get("why", "")).startswith("placement on the station")
+    ]
+    if notes or asked:
+        out += ["", *notes, *asked]
     return out
 
 

@@ -36,22 +36,22 @@ def test_default_chain_is_the_agreed_one():
         assert [s.direction for s in block[1::2]] == ["cw", "ccw"] * 5
         assert {s.phase for s in block} == {phase}
         assert all(s.laps == 2 and s.size_mm == 500 for s in block[1::2])
-    # post: a move to the approach line, then 5 circuits (10 linear samples)
+    # post: a move to the approach line, then 10 circuits (one linear sample each)
     post = plan.post_circuits
     assert post[0].procedure == "move" and post[0].ordinal == 10
-    assert [s.direction for s in post if s.procedure == "circuit"] == ["ccw", "cw"] * 2 + ["ccw"]
+    assert [s.direction for s in post if s.procedure == "circuit"] == ["ccw", "cw"] * 5
     runs = plan.runs()
-    assert len(runs) == 69 and len({s.run_id for s in runs}) == 69
+    assert len(runs) == 79 and len({s.run_id for s in runs}) == 79
     assert {s.track for s in runs} == {"station"}
     assert runs[1].run_id == "c-1.A.calibration.turn_around.ccw.00"
     assert runs[19].run_id == "c-1.A.baseline.move.ccw.00"
-    assert sum(s.transition for s in runs) == 9 + 10 + 10 + 1 + 4
+    assert sum(s.transition for s in runs) == 9 + 10 + 10 + 1 + 9
     assert campaign_runs(cfg, "c-1", "A") == runs
 
 
 def test_counts_follow_the_config():
     cfg = CampaignConfig(hands_off=True, circuit_runs_per_direction=2, umbmark_runs_per_direction=1,
-                         linear_runs=3, umbmark_laps=1, post_calibration=True)  # fmt: skip
+                         linear_runs=2, umbmark_laps=1, post_calibration=True)  # fmt: skip
     plan = hands_off_plan(cfg, "c", "B")
     assert _kinds(plan.calibration) == [("circuit", "ccw"), ("turn_around", "ccw"),
         ("circuit", "cw"), ("turn_around", "cw"), ("circuit", "ccw"), ("turn_around", "ccw"),

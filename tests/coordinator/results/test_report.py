@@ -87,3 +87,25 @@ def test_report_and_figures(tmp_path):
         png = (tmp_path / f"{fig}.png").read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
         assert f"{fig}.png" in text
+
+
+def test_report_shows_effort_and_the_pose_fix(tmp_path):
+    results = _results(np.random.default_rng(2))
+    a, x = results["robots"]["A"], results["robots"]["X"]
+    a["operator_actions"] = {"placements": 2, "measurements": 0, "confirmations": 0, "total": 2,
+                             "asked": [{"action": "placements", "run_id": "r0",
+                                        "why": "placement on the station"},
+                                       {"action": "placements", "run_id": "r9",
+                                        "why": "r9: aborted: target_not_found"}]}  # fmt: skip
+    a["robot_time_s"] = 1834.4
+    a["phases"]["baseline"]["umbmark"].update(
+        source="line_target", pose_fix_error_mm=0.61, pose_fix_error_deg=0.083
+    )
+    x["operator_actions"] = {"placements": 50, "measurements": 20, "confirmations": 0, "total": 70}
+    x["phases"]["baseline"]["umbmark"]["not_measured"] = {"reason": "not measurable hands-off: …"}
+    text = write_report(results, tmp_path).read_text()
+    assert "| A | 2 | 0 | 0 | 2 | 1834 | line_target | 0.61 / 0.083 | – | – |" in text
+    assert "| X | 50 | 20 | 0 | 70 |" in text
+    assert "- X, baseline: not measurable hands-off: …" in text
+    assert "- A: asked for r9 (r9: aborted: target_not_found)" in text
+    assert "asked for r0" not in text
