@@ -79,6 +79,45 @@ def n_turns(run: UmbmarkRun) -> int:
     return 4 * run.laps - (0 if run.final_turn else 1)
 
 
+def path_end_pose(
+    dims: ArrayLike,
+    counts_left: ArrayLike,
+    counts_right: ArrayLike,
+    counts_per_rev: float,
+    start_heading_rad: float,
+    noise_inputs: ArrayLike | None = None,
+    steps: int = 1,
+) -> FloatArray:
+    """True end pose ``(..., 3)`` (from the origin at ``start_heading_rad``) of segments driven
+    with the given encoder counts at constant ratio each, for true ``dims`` ``(..., 3)``.
+
+    ``noise_inputs`` ``(..., n_segments, 3)``: extra left/right wheel travel (mm) and extra
+    heading (rad, a rotation on the spot after the segment). ``steps``: arc steps per segment
+    (1 is exact; more only checks that).
+    """
+    d = np.asarray(dims, dtype=float)
+    el, er = np.asarray(counts_left, dtype=float), np.asarray(counts_right, dtype=float)
+    rl, rr, L = d[..., 0, None], d[..., 1, None], d[..., 2, None]
+    dl = 2 * np.pi * rl * el / counts_per_rev  # (..., n)
+    dr = 2 * np.pi * rr * er / counts_per_rev
+    dl, dr = np.broadcast_arrays(dl, dr)
+    eps = np.zeros(dl.shape)
+    if noise_inputs is not None:
+        z = np.asarray(noise_inputs, dtype=float)
+        dl, dr, eps = dl + z[..., 0], dr + z[..., 1], eps + z[..., 2]
+        dl, dr, eps = np.broadcast_arrays(dl, dr, eps)
+    n = dl.shape[-1]
+    # each segment: `steps` equal sub-steps, then a pure rotation by eps (d_l = -L eps, d_r = L eps)
+    Lb = np.broadcast_to(L, dl.shape)
+    sub_l = np.repeat(dl / steps, steps, axis=-1).reshape(*dl.shape[:-1], n, steps)
+    sub_r = np.repeat(dr / steps, steps, axis=-1).reshape(*dr.shape[:-1], n, steps)
+    all_l = np.concatenate([sub_l, (-Lb * eps)[..., None]], axis=-1).reshape(*dl.shape[:-1], -1)
+    all_r = np.concatenate([sub_r, (Lb * eps)[..., None]], axis=-1).reshape(*dr.shape[:-1], -1)
+    start = np.zeros(dl.shape[:-1] + (3,))
+    start[..., 2] = start_heading_rad
+    return kinematics.integrate_arcs(start, all_l, all_r, d[..., 2])[..., -1, :]
+
+
 def end_pose_error(
     dims: ArrayLike, run: UmbmarkRun, noise_inputs: ArrayLike | None = None, steps: int = 1
 ) -> FloatArray:
@@ -96,29 +135,10 @@ def end_pose_error(
     steps
         Arc steps per segment (1 is exact; more only checks that).
     """
-    d = np.asarray(dims, dtype=float)
     el, er, _ = firmware_counts(run)
-    c = run.nominal.counts_per_rev
-    rl, rr, L = d[..., 0, None], d[..., 1, None], d[..., 2, None]
-    dl = 2 * np.pi * rl * el / c  # (..., n)
-    dr = 2 * np.pi * rr * er / c
-    dl, dr = np.broadcast_arrays(dl, dr)
-    eps = np.zeros(dl.shape)
-    if noise_inputs is not None:
-        z = np.asarray(noise_inputs, dtype=float)
-        dl, dr, eps = dl + z[..., 0], dr + z[..., 1], eps + z[..., 2]
-        dl, dr, eps = np.broadcast_arrays(dl, dr, eps)
-    n = dl.shape[-1]
-    # each segment: `steps` equal sub-steps, then a pure rotation by eps (d_l = -L eps, d_r = L eps)
-    Lb = np.broadcast_to(L, dl.shape)
-    sub_l = np.repeat(dl / steps, steps, axis=-1).reshape(*dl.shape[:-1], n, steps)
-    sub_r = np.repeat(dr / steps, steps, axis=-1).reshape(*dr.shape[:-1], n, steps)
-    all_l = np.concatenate([sub_l, (-Lb * eps)[..., None]], axis=-1).reshape(*dl.shape[:-1], -1)
-    all_r = np.concatenate([sub_r, (Lb * eps)[..., None]], axis=-1).reshape(*dr.shape[:-1], -1)
     th0 = start_heading(run.direction)
-    start = np.zeros(dl.shape[:-1] + (3,))
-    start[..., 2] = th0
-    end = kinematics.integrate_arcs(start, all_l, all_r, d[..., 2])[..., -1, :]
+    c = run.nominal.counts_per_rev
+    end = path_end_pose(dims, el, er, c, th0, noise_inputs, steps)
     th_nom = th0 + direction_sign(run.direction) * (np.pi / 2) * n_turns(run)
     return np.stack(
         [end[..., 0], end[..., 1], kinematics.wrap_angle(end[..., 2] - th_nom)], axis=-1
@@ -186,6 +206,37 @@ def end_points_by_direction(runs: Sequence[UmbmarkRun]) -> dict[str, FloatArray]
         pts = [r.error for r in runs if r.direction == dirn]
         out[dirn] = np.array(pts, dtype=float).reshape(-1, 3)
     return out
+
+
+def measurement_covariance(run: UmbmarkRun, noise: NoiseModel) -> FloatArray:
+    """The covariance (3 × 3; mm, rad; track frame) of a run's measured end pose: its own
+    (a line-target run's) or the ruler and angle gauge of ``noise``."""
+    if run.error_covariance is not None:
+        return run.error_covariance
+    return np.diag([noise.ruler_sd_mm**2, noise.ruler_sd_mm**2, noise.angle_gauge_sd_rad**2])
+
+
+def centroid_weights(runs: Sequence[UmbmarkRun], noise: NoiseModel | None = None) -> FloatArray:
+    r"""Weights ``(n, 3, 3)`` of the generalised least-squares mean of the end points of runs
+    of one direction, :math:`ar e = \sum_i A_i e_i`: :math:`A_i = (\sum_j V_j^{-1})^{-1}
+    V_i^{-1}` with :math:`V_i = P + C_i`, P the process noise of the run's design at its
+    nominal dimensions (:func:`end_pose_covariance` without the measurement) and
+    :math:`C_i` its measurement's (:func:`measurement_covariance`). Equal weights
+    :math:`I/n` when no run states its own covariance (every :math:`V_i` alike)."""
+    n = len(runs)
+    if all(r.covariance is None for r in runs):
+        return np.broadcast_to(np.eye(3) / max(n, 1), (n, 3, 3)).copy()
+    noise = noise or NoiseModel()
+    process = msgspec.structs.replace(noise, ruler_sd_mm=0.0, angle_gauge_sd_rad=0.0)
+    cache: dict[tuple, FloatArray] = {}
+    info = []
+    for r in runs:
+        key = (r.direction, r.nominal.dimensions(), r.laps, r.side_mm, r.final_turn)
+        if key not in cache:
+            cache[key] = end_pose_covariance(r.nominal.dimensions(), r, process)
+        info.append(np.linalg.inv(cache[key] + measurement_covariance(r, noise)))
+    total = np.linalg.inv(np.sum(info, axis=0))
+    return np.array([total @ w for w in info])
 
 
 def summarize(runs: Sequence[UmbmarkRun]) -> UmbmarkSummary:
