@@ -155,6 +155,8 @@ class _Chain:
             state = self.status.get(spec.run_id)
             if state == "completed":
                 self._remember(spec, self._stored(spec))
+            elif state == "skipped":
+                continue
             elif spec.transition:
                 if state not in OVER:
                     self._transition(spec, _next_measured(specs, k))

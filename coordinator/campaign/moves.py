@@ -25,10 +25,13 @@ The robot drives it on the parameters in force, so it lands within a few per cen
 enough, because the next run needs a start only inside the target's capture range (the pose
 fix measures where it really starts).
 
-Capture (:func:`capture_check`): the pose target catches a robot whose search starts within
-:data:`CAPTURE` (|x|, |y| ≤ 200 mm, |θ| ≤ 15°, target frame: the range over which every
-sensor meets the lines in order, :mod:`odocal.schemas.station`). A UMBmark started at
-:data:`UMBMARK_START` with classic error ε ends at :math:`\text{start} \oplus \varepsilon`.
+Capture (:func:`capture_check`): a UMBmark started at :data:`UMBMARK_START` with classic
+error ε begins its search at :math:`\text{start} \oplus \varepsilon`; the target catches it when
+every sensor meets every line ahead, inside the lines' span and within the search's travel
+(:class:`Capture`, the exact geometry of :func:`~odocal.schemas.station.sensor_crossings`). The
+design's guarantee (|x|, |y| ≤ 200 mm, |θ| ≤ 15°, :mod:`odocal.schemas.station`) is inside it;
+an uncalibrated 3pi+ on two laps returns up to ≈ 25° off (the seed's robots in simulation), which
+the geometry still catches when the robot returns near the axis.
 """
 
 from __future__ import annotations
@@ -37,7 +40,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from odocal.schemas import bus
+from odocal.schemas.scenario_tables import Sensors
+from odocal.schemas.serial_messages import SEARCH_MAX_MM
+from odocal.schemas.station import PoseTarget, sensor_crossings, sensor_offsets
 
 #: Where the host sends a robot before an ``umbmark_target`` (target frame, 30 mm before S).
 UMBMARK_START = (-30.0, 0.0, 0.0)
@@ -56,15 +64,43 @@ TICK_LEAD_MM = 47.5
 
 
 @dataclass(frozen=True)
-class CaptureRange:
-    """Search starts the pose target catches (target frame): |x|, |y| and |θ| bounds."""
+class Capture:
+    """What the pose target catches (see :func:`capture_problem`): its design geometry, the
+    sensors' offsets (forward, lateral; mm), the search's travel, a margin inside the lines'
+    span and the largest heading error sent."""
 
-    x_mm: float = 200.0
-    y_mm: float = 200.0
-    theta_deg: float = 15.0
+    target: PoseTarget = PoseTarget()
+    offsets: tuple[tuple[float, float], ...] = tuple(
+        (float(f), float(y)) for f, y in sensor_offsets(Sensors())
+    )
+    search_mm: float = float(SEARCH_MAX_MM)
+    margin_mm: float = 10.0
+    max_heading_deg: float = 30.0
+
+    def problem(self, start: Sequence[float]) -> str:
+        r"""Why a search from ``start`` (target frame: x mm, y mm, θ **degrees**) would not be
+        caught, or ``""``. Caught: every sensor meets every line's leading edge ahead of it
+        (:func:`~odocal.schemas.station.sensor_crossings`: travel > 0 to the first), inside the
+        line's span less the margin (:math:`|y| \le H - m` there), the last within the
+        search's travel, and :math:`|\theta|` at most ``max_heading_deg``."""
+        x, y, th = (float(v) for v in start)
+        if abs(th) > self.max_heading_deg:
+            return f"θ {th:+.1f}° (at most ±{self.max_heading_deg:.0f}° sent)"
+        travel, ys = sensor_crossings(self.target, (x, y, math.radians(th)), self.offsets)
+        out = []
+        if travel.min() <= 0.0:
+            out.append(f"x {x:+.0f} mm: a sensor already past the first line")
+        if travel.max() > self.search_mm:
+            out.append(f"the last line {travel.max():.0f} mm away (search {self.search_mm:.0f})")
+        reach = float(np.abs(ys).max())
+        if reach > self.target.half_span_mm - self.margin_mm:
+            span = self.target.half_span_mm
+            out.append(f"y {y:+.0f} mm, θ {th:+.1f}°: a sensor {reach:.0f} mm off the axis "
+                       f"(lines span ±{span:.0f})")  # fmt: skip
+        return "; ".join(out)
 
 
-CAPTURE = CaptureRange()
+CAPTURE = Capture()
 
 
 @dataclass(frozen=True)
@@ -174,8 +210,9 @@ class CaptureCheck:
             "reason": self.reason,
             "predicted_error": {d: list(v) for d, v in self.predicted.items()},
             "predicted_search_start": {d: list(v) for d, v in self.search_start.items()},
-            "capture": {"x_mm": CAPTURE.x_mm, "y_mm": CAPTURE.y_mm,
-                        "theta_deg": CAPTURE.theta_deg},
+            "capture": {"search_mm": CAPTURE.search_mm, "margin_mm": CAPTURE.margin_mm,
+                        "max_heading_deg": CAPTURE.max_heading_deg,
+                        "half_span_mm": CAPTURE.target.half_span_mm},
             "start": list(UMBMARK_START[:2]) + [math.degrees(UMBMARK_START[2])],
         }  # fmt: skip
 
@@ -183,9 +220,9 @@ class CaptureCheck:
 def capture_check(
     predicted: Mapping[str, Sequence[float]],
     start: Sequence[float] = UMBMARK_START,
-    capture: CaptureRange = CAPTURE,
+    capture: Capture = CAPTURE,
 ) -> CaptureCheck:
-    r"""Compose each direction's predicted ε with ``start`` and test it against ``capture``.
+    r"""Compose each direction's predicted ε with ``start`` and ask ``capture`` about it.
 
     The search starts at :math:`s \oplus \varepsilon`:
     :math:`x = s_x + \varepsilon_x\cos s_\theta - \varepsilon_y\sin s_\theta`, likewise y, and
@@ -198,22 +235,14 @@ def capture_check(
         ex, ey, eth = (float(v) for v in eps)
         x = sx + ex * math.cos(sth) - ey * math.sin(sth)
         y = sy + ex * math.sin(sth) + ey * math.cos(sth)
-        th = wrap_deg(math.degrees(sth) + eth)
-        ends[d] = (x, y, th)
-        out = []
-        if abs(x) > capture.x_mm:
-            out.append(f"x {x:+.0f} mm")
-        if abs(y) > capture.y_mm:
-            out.append(f"y {y:+.0f} mm")
-        if abs(th) > capture.theta_deg:
-            out.append(f"θ {th:+.1f}°")
-        if out:
-            bad.append(f"{d.upper()}: {', '.join(out)}")
+        ends[d] = (x, y, wrap_deg(math.degrees(sth) + eth))
+        problem = capture.problem(ends[d])
+        if problem:
+            bad.append(f"{d.upper()}: {problem}")
     reason = ""
     if bad:
         reason = (
-            "not measurable hands-off: the predicted search start lies outside the pose "
-            f"target's capture (|x|, |y| ≤ {capture.x_mm:.0f} mm, |θ| ≤ {capture.theta_deg:.0f}°)"
-            f": {'; '.join(bad)}"
+            "not measurable hands-off: the pose target would not catch the predicted search "
+            f"start; {'; '.join(bad)}"
         )
     return CaptureCheck({d: tuple(float(v) for v in e) for d, e in predicted.items()}, ends, reason)

@@ -85,10 +85,17 @@ def test_capture_check():
     ok = M.capture_check({"cw": (20.0, -35.0, 2.5), "ccw": (-150.0, 190.0, -14.0)})
     assert ok.measurable and ok.reason == ""
     assert ok.search_start["ccw"] == pytest.approx((-180.0, 190.0, -14.0))
+    # the design's corners are caught; a seed robot's two laps (≈ 23° near the axis) too
+    for corner in [(sx * 200, sy * 200, st * 15) for sx in (-1, 1) for sy in (-1, 1)
+                   for st in (-1, 1)]:  # fmt: skip
+        assert M.CAPTURE.problem(corner) == "", corner
+    assert M.CAPTURE.problem((85.0, 115.0, -23.2)) == ""
     # notyre-like: far outside in one direction; x is counted from the start at −30 mm
-    bad = M.capture_check({"cw": (185.0, 10.0, 1.0), "ccw": (400.0, -900.0, 80.0)})
-    assert not bad.measurable
-    assert "CCW: x +370 mm, y -900 mm, θ +80.0°" in bad.reason and ": CW:" not in bad.reason
-    assert M.capture_check({"cw": (0.0, 0.0, 15.5)}).reason.endswith("CW: θ +15.5°")
+    bad = M.capture_check({"cw": (185.0, 10.0, 1.0), "ccw": (400.0, -900.0, 20.0)})
+    assert not bad.measurable and ": CW:" not in bad.reason
+    assert "CCW: x +370 mm: a sensor already past the first line" in bad.reason
+    assert "a sensor" in M.CAPTURE.problem((-200.0, 300.0, 25.0))  # leaves the lines' span
+    assert "search" in M.CAPTURE.problem((-600.0, 0.0, 0.0))  # too far back
+    assert M.CAPTURE.problem((0.0, 0.0, 31.0)).startswith("θ +31.0°")
     d = bad.as_dict()
-    assert d["measurable"] is False and d["predicted_error"]["ccw"] == [400.0, -900.0, 80.0]
+    assert d["measurable"] is False and d["predicted_error"]["ccw"] == [400.0, -900.0, 20.0]
