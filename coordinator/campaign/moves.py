@@ -27,11 +27,12 @@ fix measures where it really starts).
 
 Capture (:func:`capture_check`): a UMBmark started at :data:`UMBMARK_START` with classic
 error ε begins its search at :math:`\text{start} \oplus \varepsilon`; the target catches it when
-every sensor meets every line ahead, inside the lines' span and within the search's travel
-(:class:`Capture`, the exact geometry of :func:`~odocal.schemas.station.sensor_crossings`). The
-design's guarantee (|x|, |y| ≤ 200 mm, |θ| ≤ 15°, :mod:`odocal.schemas.station`) is inside it;
-an uncalibrated 3pi+ on two laps returns up to ≈ 25° off (the seed's robots in simulation), which
-the geometry still catches when the robot returns near the axis.
+every sensor meets every line ahead, inside the lines' span and within the search's travel, and
+none drives onto the approach line first (:class:`Capture`, the exact geometry of
+:func:`~odocal.schemas.station.sensor_crossings`). The design's guarantee (|x|, |y| ≤ 200 mm,
+|θ| ≤ 15°, :mod:`odocal.schemas.station`) is inside it but for the approach line's end:
+an uncalibrated 3pi+ on two laps returns up to ≈ 25° off (the seed's robots in simulation),
+which the geometry still catches when the robot returns near the axis.
 """
 
 from __future__ import annotations
@@ -47,8 +48,10 @@ from odocal.schemas.scenario_tables import Sensors
 from odocal.schemas.serial_messages import SEARCH_MAX_MM
 from odocal.schemas.station import PoseTarget, sensor_crossings, sensor_offsets
 
-#: Where the host sends a robot before an ``umbmark_target`` (target frame, 30 mm before S).
-UMBMARK_START = (-30.0, 0.0, 0.0)
+#: Where the host sends a robot before an ``umbmark_target``: S itself (target frame). Its
+#: sensors, 38 mm ahead, are then clear of the approach line's end at S, and the start fix's slow
+#: stretch is the contract's (40 mm at 30 mm/s before the first edge, ``serial_messages``).
+UMBMARK_START = (0.0, 0.0, 0.0)
 #: Where the host sends a robot before the post circuits: on the approach line, heading +x of
 #: the station (target frame; station (−280, 0, 0) with the default approach).
 APPROACH_POSE = (-20.0, 0.0, math.pi)
@@ -76,6 +79,9 @@ class Capture:
     search_mm: float = float(SEARCH_MAX_MM)
     margin_mm: float = 10.0
     max_heading_deg: float = 30.0
+    #: the approach line's ink up to S (target frame x ≤ 0): half its width plus a sensor's
+    #: footprint and a margin, mm
+    approach_band_mm: float = 9.5 + 3.0 + 3.0
 
     def problem(self, start: Sequence[float]) -> str:
         r"""Why a search from ``start`` (target frame: x mm, y mm, θ **degrees**) would not be
@@ -92,12 +98,28 @@ class Capture:
             out.append(f"x {x:+.0f} mm: a sensor already past the first line")
         if travel.max() > self.search_mm:
             out.append(f"the last line {travel.max():.0f} mm away (search {self.search_mm:.0f})")
+        out += self._onto_the_approach((x, y, math.radians(th)))
         reach = float(np.abs(ys).max())
         if reach > self.target.half_span_mm - self.margin_mm:
             span = self.target.half_span_mm
             out.append(f"y {y:+.0f} mm, θ {th:+.1f}°: a sensor {reach:.0f} mm off the axis "
                        f"(lines span ±{span:.0f})")  # fmt: skip
         return "; ".join(out)
+
+    def _onto_the_approach(self, pose: tuple[float, float, float]) -> list[str]:
+        """A sensor that starts the search beside the approach line (x < 0) and drives onto
+        it: a rising edge before the target, which the fix would take for line 0."""
+        x, y, th = pose
+        c, s, h = math.cos(th), math.sin(th), self.approach_band_mm
+        out = []
+        for j, (f, lat) in enumerate(self.offsets):
+            xs, ys = x + c * f - s * lat, y + s * f + c * lat
+            if xs >= 0.0 or abs(ys) <= h:
+                continue
+            y0 = ys - xs * math.tan(th)  # where its path reaches x = 0
+            if ys * y0 <= 0.0 or min(abs(ys), abs(y0)) <= h:
+                out.append(f"sensor DN{j + 1} drives onto the approach line before the target")
+        return out[:1]
 
 
 CAPTURE = Capture()

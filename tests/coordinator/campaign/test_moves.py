@@ -29,12 +29,12 @@ def test_a_planned_move_lands_on_its_goal():
 def test_known_moves():
     # from past T0 (target frame, heading towards the target) to the UMBmark start: straight on
     mv = M.plan_move((-280.0, 0.0, 0.0), M.UMBMARK_START)
-    assert (mv.turn_deg, mv.distance_mm, mv.final_turn_deg) == (0.0, 250, 0.0)
+    assert (mv.turn_deg, mv.distance_mm, mv.final_turn_deg) == (0.0, 280, 0.0)
     # from beyond the target back to the approach line, facing the station's +x
     mv = M.plan_move((560.0, 0.0, 0.0), M.APPROACH_POSE)
     assert (abs(mv.turn_deg), mv.distance_mm, mv.final_turn_deg) == (180.0, 580, 0.0)
     # a robot already there turns only
-    mv = M.plan_move((-28.0, 1.0, math.radians(10)), M.UMBMARK_START)
+    mv = M.plan_move((2.0, 1.0, math.radians(10)), M.UMBMARK_START)
     assert (mv.turn_deg, mv.distance_mm, mv.final_turn_deg) == (0.0, 0, -10.0) and mv.needed
     assert not M.plan_move(M.UMBMARK_START, M.UMBMARK_START).needed
     assert M.plan_move((0, 0, 0), (9000, 0, 0)).distance_mm == M.MAX_LEG_MM
@@ -84,16 +84,20 @@ def _fields(r: bus.RunResult) -> dict:
 def test_capture_check():
     ok = M.capture_check({"cw": (20.0, -35.0, 2.5), "ccw": (-150.0, 190.0, -14.0)})
     assert ok.measurable and ok.reason == ""
-    assert ok.search_start["ccw"] == pytest.approx((-180.0, 190.0, -14.0))
+    assert ok.search_start["ccw"] == pytest.approx((-150.0, 190.0, -14.0))
     # the design's corners are caught; a seed robot's two laps (≈ 23° near the axis) too
     for corner in [(sx * 200, sy * 200, st * 15) for sx in (-1, 1) for sy in (-1, 1)
                    for st in (-1, 1)]:  # fmt: skip
         assert M.CAPTURE.problem(corner) == "", corner
     assert M.CAPTURE.problem((85.0, 115.0, -23.2)) == ""
-    # notyre-like: far outside in one direction; x is counted from the start at −30 mm
+    # notyre-like: far outside in one direction
     bad = M.capture_check({"cw": (185.0, 10.0, 1.0), "ccw": (400.0, -900.0, 20.0)})
     assert not bad.measurable and ": CW:" not in bad.reason
-    assert "CCW: x +370 mm: a sensor already past the first line" in bad.reason
+    assert "CCW: x +400 mm: a sensor already past the first line" in bad.reason
+    # short and beside the approach line, heading onto it: a false line 0 (seen in simulation)
+    assert "approach line" in M.CAPTURE.problem((-50.0, 55.0, -20.0))
+    assert M.CAPTURE.problem((-37.0, 0.0, -1.0)) == ""  # on it from the start: no edge
+    assert M.CAPTURE.problem((-37.0, 60.0, 2.0)) == ""  # beside it, driving away
     assert "a sensor" in M.CAPTURE.problem((-200.0, 300.0, 25.0))  # leaves the lines' span
     assert "search" in M.CAPTURE.problem((-600.0, 0.0, 0.0))  # too far back
     assert M.CAPTURE.problem((0.0, 0.0, 31.0)).startswith("θ +31.0°")
