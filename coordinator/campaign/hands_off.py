@@ -35,8 +35,11 @@ from odocal.coordinator.campaign.plan import RunSpec, hands_off_plan
 from odocal.coordinator.campaign.retry import Outcome
 from odocal.coordinator.campaign.runner import CampaignRunner, RobotFailed
 from odocal.coordinator.campaign.track_pool import TrackSlot
-from odocal.coordinator.estimation.estimate import estimate_all
-from odocal.coordinator.estimation.inputs import robot_runs
+from odocal.coordinator.estimation import borenstein
+from odocal.coordinator.estimation.estimate import estimate_all, with_scale_uncertainty
+from odocal.coordinator.estimation.inputs import linears_from_circuits, robot_runs
+from odocal.coordinator.estimation.line_target import line_target_measurement, predict_umbmark_error
+from odocal.coordinator.estimation.records import RobotRuns
 from odocal.coordinator.fleet_bus import RobotLost
 from odocal.coordinator.results.hands_off import ACTIONS_NOTE, CAPTURE_NOTE
 from odocal.schemas import bus
@@ -116,7 +119,7 @@ class HandsOffWalk:
             chain.block(plan.calibration)
             chain.umbmarks("baseline", plan.baseline)
             self.r.set_status(rid, "estimate")
-            estimates = self.r.estimate(rid)
+            estimates = self.r.estimate(rid, lambda camp: self.estimate_all(rid, camp))
             self.r.set_status(rid, "apply")
             self.r.apply(rid, estimates)
             chain.umbmarks("post", plan.post_umbmark)
@@ -124,6 +127,21 @@ class HandsOffWalk:
             self.r.set_status(rid, "calibrated")
         finally:
             self.r.pool.release(slot)
+
+    def estimate_all(self, rid: str, camp: RobotRuns) -> dict:
+        """Every estimator, as attended; Borenstein's UMBmark correction gets its mean-radius
+        factor from the calibration circuits' first straights (there is no strip: those are
+        the baseline's linear samples; the joint estimator has the circuits themselves)."""
+        ests = self.r.estimate_all(camp)
+        cal = [s.result for s in self.r.stored_runs(rid) if s.phase == "calibration"]
+        lin = linears_from_circuits(cal, track_scale=self.r.cfg.track_scale)
+        if "umbmark" in ests and lin:
+            m, se = borenstein.mean_radius_factor_from_linear(list(lin))
+            e = borenstein.borenstein_correction(
+                list(camp.umbmarks), mean_radius_factor=m, mean_radius_factor_se=se
+            ).estimate
+            ests["umbmark"] = with_scale_uncertainty(e, self.r.cfg.track_scale_sd)
+        return ests
 
     def _station(self) -> TrackSlot:
         while True:
@@ -233,8 +251,6 @@ class _Chain:
                 spec.direction, M.overrun_mm(result), self.w.approach_mm, self.w.circuit_y_mm
             )
         elif spec.procedure == "umbmark_target":
-            from odocal.coordinator.estimation.line_target import line_target_measurement
-
             self.pose = tuple(float(v) for v in line_target_measurement(result).rest_pose)
         elif spec.procedure == "turn_around":
             self.pose = None  # at a circuit's start: the circuit needs no pose
@@ -242,8 +258,6 @@ class _Chain:
     # --- the capture check -------------------------------------------------------------------
     def _capture(self, phase: str, specs: tuple[RunSpec, ...]) -> M.CaptureCheck | None:
         """Predict each direction's ε from the robot's estimate and the parameters in force."""
-        from odocal.coordinator.estimation.line_target import predict_umbmark_error
-
         umb = [s for s in specs if s.procedure == "umbmark_target"]
         in_force = self.r.in_force(self.rid)
         dims = self._estimated(phase)

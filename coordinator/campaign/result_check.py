@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 from odocal.coordinator.estimation.inputs import RunDataError, circuit_run, linear_run
+from odocal.coordinator.estimation.line_target import LineTargetError, line_target_measurement
 from odocal.schemas import bus
 
 
@@ -40,8 +41,6 @@ def result_problem(result: bus.RunResult) -> str:
 
 def _pose_fix_problem(result: bus.RunResult) -> str:
     """Why the line target gives no measurement of an ``umbmark_target`` result, or ``""``."""
-    from odocal.coordinator.estimation.line_target import LineTargetError, line_target_measurement
-
     try:
         line_target_measurement(result)
     except LineTargetError as exc:

@@ -43,6 +43,7 @@ from odocal.coordinator.campaign.retry import COMPLETED, Outcome, RetryBudget, f
 from odocal.coordinator.campaign.track_pool import TrackPool, TrackSlot
 from odocal.coordinator.estimation.estimate import estimate_all
 from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
+from odocal.coordinator.estimation.records import RobotRuns
 from odocal.coordinator.fleet_bus import FleetBus, RobotLost
 from odocal.coordinator.results.document import estimate_to_dict
 from odocal.coordinator.results.from_store import campaign_results, stored_runs
@@ -464,22 +465,25 @@ class CampaignRunner:
     def stored_runs(self, rid: str) -> list[StoredRun]:
         return stored_runs(self.store, self.cid, rid)
 
-    def estimate(self, rid: str) -> dict:
+    def estimate(self, rid: str, compute: Callable[[RobotRuns], dict] | None = None) -> dict:
+        """The robot's stored estimates, computing them first (``compute``: from its baseline
+        and calibration runs to estimates; default every estimator the data allows)."""
         stored = self.store.estimates(self.cid, rid)
         if stored:
             return stored
+        runs = self.stored_runs(rid)
         camp = robot_runs(
-            self.stored_runs(rid),
-            ["baseline", "calibration"],
-            self.arc_radius_mm,
-            self.cfg.track_scale,
+            runs, ["baseline", "calibration"], self.arc_radius_mm, self.cfg.track_scale
         )
-        ests = estimate_all(camp, scale_sd=self.cfg.track_scale_sd)
+        ests = (compute or self.estimate_all)(camp)
         if not ests:
             raise RobotFailed("not enough completed runs to estimate anything")
         for name, e in ests.items():
             self.store.put_estimate(self.cid, rid, name, estimate_to_dict(e))
         return self.store.estimates(self.cid, rid)
+
+    def estimate_all(self, camp: RobotRuns) -> dict:
+        return estimate_all(camp, scale_sd=self.cfg.track_scale_sd)
 
     def apply(self, rid: str, estimates: dict) -> RobotParams:
         current = self.in_force(rid)

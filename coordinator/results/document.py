@@ -23,7 +23,8 @@ import numpy as np
 
 from odocal.coordinator.estimation import statistics, umbmark
 from odocal.coordinator.estimation.fleet import FleetPrior, RobotDimensions, assess_fleet
-from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
+from odocal.coordinator.estimation.inputs import StoredRun, linears_from_circuits, robot_runs
+from odocal.coordinator.estimation.line_target import LineTargetError, line_target_measurement
 from odocal.coordinator.estimation.print_check import PrintCheckInput, strip_over_circuit
 from odocal.coordinator.estimation.records import PARAM_NAMES, DimensionEstimate, RobotRuns
 from odocal.coordinator.estimation.separation import centroid_separation
@@ -61,11 +62,6 @@ def _umbmark_point(s: StoredRun) -> tuple[list[float], str] | None:
         m = s.measurement
         return [m["x_mm"], m["y_mm"], m["theta_deg"]], m["source"]
     if s.result.procedure == "umbmark_target":
-        from odocal.coordinator.estimation.line_target import (
-            LineTargetError,
-            line_target_measurement,
-        )
-
         try:
             m = line_target_measurement(s.result)
         except LineTargetError:
@@ -117,8 +113,6 @@ def _linears(runs: Sequence[StoredRun], phase: str, hands_off: bool) -> list:
     """The phase's linear samples (see :func:`phase_summary`)."""
     if not hands_off:
         return list(robot_runs(runs, [phase]).linears)
-    from odocal.coordinator.estimation.inputs import linears_from_circuits
-
     source = "calibration" if phase == "baseline" else phase
     return list(linears_from_circuits(s.result for s in runs if s.phase == source))
 
