@@ -164,6 +164,8 @@ class _Chain:
         )
         self.starts = HandsOffStart(walk, rid, first)
         self.pose: tuple[float, float, float] | None = None
+        #: the robot's true motion against its odometry, for planning moves (estimated)
+        self.scale = M.DriveScale()
 
     def block(self, specs: tuple[RunSpec, ...]) -> None:
         """Drive ``specs`` in order; the block's phase becomes the robot's status."""
@@ -213,7 +215,7 @@ class _Chain:
                 self.starts.need = f"{spec.run_id}: the robot's pose is not known"
                 self.r.skip(spec, "the robot's pose is not known: a person places it")
                 return
-            mv = M.plan_move(self.pose, goal)
+            mv = M.plan_move(self.pose, goal, self.scale)
             if not mv.needed:
                 self.r.skip(spec, "not needed: the robot is at the next start")
                 return
@@ -263,6 +265,7 @@ class _Chain:
         dims = self._estimated(phase)
         if not umb or in_force is None or dims is None:
             return None
+        self.scale = M.DriveScale.of(dims, in_force.dimensions())
         try:
             truth = in_force.with_dimensions(
                 *dims, version=in_force.version, provenance=in_force.provenance

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from odocal.coordinator.estimation.pose_fix import MAX_HEADING_RAD
 from odocal.schemas import bus
 from odocal.schemas.scenario_tables import Sensors
 from odocal.schemas.serial_messages import SEARCH_MAX_MM
@@ -78,7 +79,8 @@ class Capture:
     )
     search_mm: float = float(SEARCH_MAX_MM)
     margin_mm: float = 10.0
-    max_heading_deg: float = 30.0
+    #: the pose fix's own range less 3° (a move's landing, the runs' spread, the prediction)
+    max_heading_deg: float = math.degrees(MAX_HEADING_RAD) - 3.0
     #: the approach line's ink up to S (target frame x ≤ 0): half its width plus a sensor's
     #: footprint and a margin, mm
     approach_band_mm: float = 9.5 + 3.0 + 3.0
@@ -149,28 +151,85 @@ def wrap_deg(a: float) -> float:
     return w
 
 
-def plan_move(rest: Sequence[float], goal: Sequence[float]) -> Move:
-    """The :class:`Move` from ``rest`` to ``goal`` (see the module docstring; centidegrees and
-    whole millimetres, as the robot takes them)."""
+@dataclass(frozen=True)
+class DriveScale:
+    r"""How a robot's true motion differs from its odometry (from an estimate of its dimensions
+    and the set in force): ``turn`` the true over the odometric rotation of a turn on the spot,
+    :math:`k = \frac{(R_l + R_r)/2L}{(R_l' + R_r')/2L'}`; ``stretch`` the true over the odometric
+    length of a straight, :math:`(a_l + a_r)/2` with :math:`a = R/R'`; ``curvature`` the true
+    rotation per true mm of a straight under heading hold, :math:`(a_r - a_l)/(L(a_l + a_r))`
+    (rad/mm). The identity when the robot is calibrated."""
+
+    turn: float = 1.0
+    stretch: float = 1.0
+    curvature: float = 0.0
+
+    @classmethod
+    def of(cls, true_dims: Sequence[float], in_force: Sequence[float]) -> DriveScale:
+        """From ``(R_l, R_r, L)`` estimated and in force."""
+        rl, rr, lb = (float(v) for v in true_dims)
+        pl, pr, pb = (float(v) for v in in_force)
+        al, ar = rl / pl, rr / pr
+        turn = ((rl + rr) / (2 * lb)) / ((pl + pr) / (2 * pb))
+        return cls(turn, 0.5 * (al + ar), (ar - al) / (lb * (al + ar)))
+
+
+def _commanded(true_deg: float, k: float) -> tuple[float, float]:
+    """The commanded turn (within ±180°) for a true turn of ``true_deg`` (or its other way
+    round), and the true rotation it misses."""
+    best = None
+    for want in (true_deg, true_deg - 360.0 if true_deg > 0 else true_deg + 360.0):
+        cmd = max(-180.0, min(180.0, want / k))
+        miss = want - k * cmd
+        if best is None or abs(miss) < abs(best[1]):
+            best = (cmd, miss)
+    return best
+
+
+def plan_move(
+    rest: Sequence[float], goal: Sequence[float], scale: DriveScale | None = None
+) -> Move:
+    r"""The :class:`Move` from ``rest`` to ``goal`` (see the module docstring; centidegrees and
+    whole millimetres, as the robot takes them).
+
+    With ``scale`` (the robot's :class:`DriveScale`) the legs are commanded so that the *true*
+    motion lands on the goal: the straight is an arc of true rotation
+    :math:`\Delta\psi = \kappa s` whose chord :math:`s\,\mathrm{sinc}(\Delta\psi/2)` is the
+    distance, so the first turn aims :math:`\Delta\psi/2` short of the bearing; each turn is
+    divided by k; what a turn cannot reach within ±180° is carried into the final one.
+    """
+    sc = scale or DriveScale()
     x, y, th = (float(v) for v in rest)
     gx, gy, gth = (float(v) for v in goal)
     d = math.hypot(gx - x, gy - y)
     if d < MIN_LEG_MM:
-        return Move(0.0, 0, round(wrap_deg(math.degrees(gth - th)), 2))
+        cmd, _ = _commanded(wrap_deg(math.degrees(gth - th)), sc.turn)
+        return Move(0.0, 0, round(cmd, 2))
     beta = math.atan2(gy - y, gx - x)
-    return Move(
-        round(wrap_deg(math.degrees(beta - th)), 2),
-        min(MAX_LEG_MM, round(d)),
-        round(wrap_deg(math.degrees(gth - beta)), 2),
-    )
+    arc = d
+    for _ in range(3):  # s = d / sinc(κ s / 2), a fixed point reached in a few steps
+        half = 0.5 * sc.curvature * arc
+        arc = d * half / math.sin(half) if abs(half) > 1e-9 else d
+    half = 0.5 * sc.curvature * arc
+    turn, miss = _commanded(wrap_deg(math.degrees(beta - half - th)), sc.turn)
+    final, _ = _commanded(wrap_deg(math.degrees(gth - beta - half) + miss), sc.turn)
+    return Move(round(turn, 2), min(MAX_LEG_MM, round(arc / sc.stretch)), round(final, 2))
 
 
-def move_end(start: Sequence[float], move: Move) -> tuple[float, float, float]:
-    """Where ``move`` takes a robot from ``start`` if it drives it exactly."""
+def move_end(
+    start: Sequence[float], move: Move, scale: DriveScale | None = None
+) -> tuple[float, float, float]:
+    """Where ``move`` takes a robot from ``start``: exactly, or (``scale``) as a robot with that
+    :class:`DriveScale` drives it (turns × k, the straight an arc of ``stretch`` × its length
+    turning by ``curvature``)."""
+    sc = scale or DriveScale()
     x, y, th = (float(v) for v in start)
-    th += math.radians(move.turn_deg)
-    x, y = x + move.distance_mm * math.cos(th), y + move.distance_mm * math.sin(th)
-    th += math.radians(move.final_turn_deg)
+    th += sc.turn * math.radians(move.turn_deg)
+    s = move.distance_mm * sc.stretch
+    dpsi = sc.curvature * s
+    chord = s * (math.sin(dpsi / 2) / (dpsi / 2) if abs(dpsi) > 1e-12 else 1.0)
+    x, y = x + chord * math.cos(th + dpsi / 2), y + chord * math.sin(th + dpsi / 2)
+    th += dpsi + sc.turn * math.radians(move.final_turn_deg)
     return x, y, math.atan2(math.sin(th), math.cos(th))
 
 

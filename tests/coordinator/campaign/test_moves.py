@@ -26,6 +26,25 @@ def test_a_planned_move_lands_on_its_goal():
         assert abs(M.wrap_deg(math.degrees(end[2] - goal[2]))) < 0.02
 
 
+def test_a_compensated_move_lands_on_its_goal_despite_the_robots_errors():
+    rng = np.random.default_rng(4)
+    plain_err, heading_err = [], []
+    for _ in range(300):
+        true = (rng.normal(16.25, 0.3), rng.normal(16.25, 0.3), rng.normal(42.9, 0.4))
+        scale = M.DriveScale.of(true, (16.0, 16.0, 42.7))
+        rest = (*rng.uniform(-100, 600, 2), rng.uniform(-math.pi, math.pi))
+        goal = (*rng.uniform(-100, 100, 2), rng.uniform(-0.5, 0.5))
+        end = M.move_end(rest, M.plan_move(rest, goal, scale), scale)
+        plain = M.move_end(rest, M.plan_move(rest, goal), scale)
+        heading_err.append(abs(M.wrap_deg(math.degrees(end[2] - goal[2]))))
+        assert math.dist(end[:2], goal[:2]) < 1.0 + 0.002 * math.dist(rest[:2], goal[:2])
+        plain_err.append(abs(M.wrap_deg(math.degrees(plain[2] - goal[2]))))
+    # a turn the ±180° bound clips (a half turn by a robot that under-turns) loses a little
+    assert np.percentile(heading_err, 90) < 0.05 and max(heading_err) < 4.0
+    assert np.median(plain_err) > 1.0  # uncompensated: degrees off
+    assert M.DriveScale.of((16.0, 16.0, 42.7), (16.0, 16.0, 42.7)) == M.DriveScale()
+
+
 def test_known_moves():
     # from past T0 (target frame, heading towards the target) to the UMBmark start: straight on
     mv = M.plan_move((-280.0, 0.0, 0.0), M.UMBMARK_START)
