@@ -12,9 +12,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sqlite3
 import subprocess
 import sys
+import time
 
 import pytest
 from tests_support import ROBOTS_AB
@@ -23,6 +25,8 @@ from tests_support import ROBOTS_AB
 HANDS_OFF_SHORT = ["--circuit-runs", "2", "--umbmark-runs", "1", "--linear-runs", "2",
                    "--umbmark-laps", "1"]  # fmt: skip
 PARAMS = ("wheel_radius_left_mm", "wheel_radius_right_mm", "half_wheelbase_mm")
+#: robot A of the two-robot tables alone
+_ROBOT_A = "[[robot]]" + ROBOTS_AB.split("[[robot]]")[1]
 
 
 def run_hands_off(tmp_path, scenario: str, *extra: str) -> dict:
@@ -78,7 +82,7 @@ def test_hands_off_one_placement_per_robot_on_one_station(tmp_path):
 
 @pytest.mark.timeout(300)
 def test_a_robot_that_loses_the_target_is_placed_again_for_that_run_only(tmp_path):
-    one = 'seed = 5\nfleet = "ho"\n' + ROBOTS_AB.split("[[robot]]")[1].join(["[[robot]]", ""])
+    one = 'seed = 5\nfleet = "ho"\n' + _ROBOT_A
     # the coordinator believes the approach is 1 m: its move to S overshoots the target
     results = run_hands_off(tmp_path, one, "--station-approach", "1000")
     r = results["robots"]["A"]
@@ -95,3 +99,48 @@ def test_a_robot_that_loses_the_target_is_placed_again_for_that_run_only(tmp_pat
             "SELECT attempt FROM runs WHERE run_id=?", (lost["run_id"],)
         ).fetchone()
     assert attempt == 2
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_resumed_hands_off_campaign_asks_one_placement_more(tmp_path):
+    """SIGKILL mid-chain, ``--resume``: completed runs are kept, the transitions before the
+    next measured run are skipped, and a person places the robot once more, for that run."""
+    (tmp_path / "fleet.toml").write_text('seed = 5\nfleet = "ho"\n' + _ROBOT_A)
+    out = tmp_path / "out"
+    base = [sys.executable, "-m", "odocal.coordinator.cli", "run-fleet", "--hands-off", "--sim",
+            str(tmp_path / "fleet.toml"), "--out", str(out), "--quiet", "--fleet", "ho",
+            "--telemetry-ms", "0"]  # fmt: skip
+    first = subprocess.Popen([*base, *HANDS_OFF_SHORT], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT)  # fmt: skip
+    db = out / "odocal.sqlite"
+    deadline = time.monotonic() + 300
+    done: dict[str, str] = {}
+    while time.monotonic() < deadline and len(done) < 9:  # into the baseline UMBmarks
+        if first.poll() is not None:
+            pytest.fail(f"coordinator ended early: {first.stdout.read().decode()}")
+        done = _completed(db)
+        time.sleep(0.2)
+    first.send_signal(signal.SIGKILL)
+    first.wait(30)
+    before = _completed(db)
+    with sqlite3.connect(db) as c:
+        (cid,) = c.execute("SELECT id FROM campaigns").fetchone()
+    second = subprocess.run([*base, "--resume", cid], capture_output=True, text=True, timeout=400)
+    assert second.returncode == 0, second.stdout + second.stderr
+    after = _completed(db)
+    assert all(after.get(k) == v for k, v in before.items())
+    r = json.loads((out / "results.json").read_text())["robots"]["A"]
+    assert r["status"] == "calibrated", r["reason"]
+    asked = r["operator_actions"]["asked"]
+    assert [a["why"].split(":")[0] for a in asked] == ["placement on the station", "resumed"]
+    assert asked[1]["run_id"].split(".")[3] not in ("move", "turn_around")
+
+
+def _completed(db) -> dict[str, bytes]:
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as c:
+            rows = c.execute("SELECT run_id, result FROM runs WHERE status='completed'").fetchall()
+    except sqlite3.Error:
+        return {}
+    return dict(rows)
