@@ -6,8 +6,11 @@ Each protocol runs exactly as a user runs it, ``python -m odocal.coordinator.cli
 ``results.json``:
 
 * ``pose_fix_error_{mm,deg}_{baseline,calibrated}``: per robot, the RMS over the phase's
-  ``umbmark_target`` runs of the line-target ε against the simulator's noise-free ε
-  (targets: ≤ 1.0 mm and ≤ 0.3°; the issue's "done when": ≤ 1.5 mm in every phase);
+  ``umbmark_target`` runs of the end pose the target measured (where the robot stands after
+  the run) against the simulator's true one (targets: ≤ 1.0 mm and ≤ 0.3°; the issue's "done
+  when": ≤ 1.5 mm in every phase);
+* ``epsilon_error_{mm,deg}_{baseline,calibrated}``: the same for the UMBmark error ε the
+  campaign uses (both fixes, carried back over the partial legs) against the true ε;
 * ``applied_error_{R_l,R_r,L}_{hands_off,attended}``: per robot, |applied − truth| (µm);
 * ``e_max_syst_{before,after}_mm_*`` and ``e_max_syst_improvement_*``: Borenstein's
   E_max,syst per robot before and after calibration and their ratio (a robot whose baseline
@@ -104,7 +107,8 @@ def figures(label: str, ho: dict, att: dict, walls: tuple[float, float]) -> list
         out.append(Figure(name, unit, values, params, higher_is_better=not lower, note=note))
 
     for phase in ("baseline", "calibrated"):
-        for key, unit in (("pose_fix_error_mm", "mm"), ("pose_fix_error_deg", "deg")):
+        for key, unit in (("pose_fix_error_mm", "mm"), ("pose_fix_error_deg", "deg"),
+                          ("epsilon_error_mm", "mm"), ("epsilon_error_deg", "deg")):  # fmt: skip
             vals = _per_robot(ho, lambda r, k=key, p=phase: _umb(r, p).get(k))
             add(f"{key}_{phase}", unit, vals, note="per robot: RMS over the phase's runs")
     for proto, res in (("hands_off", ho), ("attended", att)):

@@ -246,7 +246,7 @@ class BusFleet:
                 source="simulator",
                 sd_xy_mm=0.0 if m.truth else noise.ruler_sd_mm,
                 sd_theta_deg=0.0 if m.truth else noise.angle_gauge_sd_deg,
-                note="truth" if m.truth else "",
+                note=("truth_rest" if m.rest else "truth") if m.truth else "",
                 t_unix_s=time.time(),
             )
         )

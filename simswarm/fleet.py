@@ -293,6 +293,7 @@ class Fleet(FirmwareHooks):
             self.operator.measure_later(i, self.step_index, run)
         elif procedure == sp.Procedure.UMBMARK_TARGET and start is not None and end is not None:
             self.operator.report_truth(self.robot_id(i), run.run_id, start, end)
+            self.operator.report_rest_truth(self.robot_id(i), run.run_id, self.true_end_pose(i))
 
     def true_end_pose(self, robot: int | str) -> np.ndarray:
         """The robot's true pose in its current run frame (noise-free measurement)."""

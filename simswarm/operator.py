@@ -67,6 +67,7 @@ class SerialRunMeasurement(msgspec.Struct, frozen=True, kw_only=True):
     theta_deg: float
     source: str = "simulator"
     truth: bool = False  # the noise-free truth (hands-off ``umbmark_target``), not a measurement
+    rest: bool = False  # with ``truth``: the true pose at rest after the run (run frame), not ε
 
 
 def wrap_deg(theta_rad: float) -> float:
@@ -78,7 +79,7 @@ def wrap_deg(theta_rad: float) -> float:
 def classic_error(start: ArrayLike, end: ArrayLike) -> tuple[float, float, float]:
     r"""The classic UMBmark error: the pose ``end`` in the frame of the pose ``start`` (both
     (x, y, θ) in one frame): :math:`x` along the start heading, :math:`y` to its left (mm),
-    :math:`	heta` the heading change in degrees CCW, wrapped to (−180, 180]."""
+    :math:`\theta` the heading change in degrees CCW, wrapped to (−180, 180]."""
     x0, y0, th0 = (float(v) for v in np.asarray(start, float))
     x1, y1, th1 = (float(v) for v in np.asarray(end, float))
     c, s = math.cos(th0), math.sin(th0)
@@ -188,10 +189,26 @@ class SimOperator:
         meas = SerialRunMeasurement(
             robot_id=robot_id, run_id=run_id, x_mm=x, y_mm=y, theta_deg=th, truth=True
         )
+        self._report(meas)
+        return meas
+
+    def report_rest_truth(
+        self, robot_id: str, run_id: int, rest: ArrayLike
+    ) -> SerialRunMeasurement:
+        """The noise-free pose ``rest`` (run frame) where the robot stands after the run, as a
+        measurement marked ``truth`` and ``rest``: what the end pose fix measured, exactly."""
+        x, y, th = (float(v) for v in np.asarray(rest, float))
+        meas = SerialRunMeasurement(
+            robot_id=robot_id, run_id=run_id, x_mm=x, y_mm=y, theta_deg=wrap_deg(th),
+            truth=True, rest=True,
+        )  # fmt: skip
+        self._report(meas)
+        return meas
+
+    def _report(self, meas: SerialRunMeasurement) -> None:
         self.measurements.append(meas)
         if self.on_measurement is not None:
             self.on_measurement(meas)
-        return meas
 
     def _steps(self, seconds: float) -> int:
         return max(1, round(seconds * 1000 / self.control_ms))

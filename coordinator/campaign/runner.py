@@ -47,7 +47,7 @@ from odocal.coordinator.estimation.records import RobotRuns
 from odocal.coordinator.fleet_bus import FleetBus, RobotLost
 from odocal.coordinator.results.document import estimate_to_dict
 from odocal.coordinator.results.from_store import campaign_results, stored_runs
-from odocal.coordinator.results.hands_off import TRUTH_NOTE
+from odocal.coordinator.results.hands_off import TRUTH_NOTES
 from odocal.coordinator.store import Store, StoreError
 from odocal.schemas import bus
 from odocal.schemas.params import RobotParams
@@ -141,13 +141,13 @@ class CampaignRunner:
         fleet_bus.on_measurement.append(self._persist_measurement)
 
     # --- persistence hooks (Zenoh threads) ---------------------------------------------------
-    def _belongs(self, run_id: str, robot: str, what: str) -> bool:
-        """A message is stored only for a run of this campaign, planned or running, of the
-        robot that sent it (the bus client already checked the sender against the key)."""
+    def _belongs(self, run_id: str, robot: str, what: str, states=OPEN_RUN_STATES) -> bool:
+        """A message is stored only for a run of this campaign in ``states`` (open: planned or
+        running) of the robot that sent it (the bus client checked the sender against the key)."""
         if not run_id.startswith(self.cid + "."):
             return False
         row = self.store.run(run_id)
-        if row is not None and row.robot_id == robot and row.status in OPEN_RUN_STATES:
+        if row is not None and row.robot_id == robot and row.status in states:
             return True
         with self.progress.lock:
             self.refused[what] += 1
@@ -170,11 +170,13 @@ class CampaignRunner:
         self.store.add_event(msg.run_id, raw)
 
     def _persist_measurement(self, msg: bus.Measurement) -> None:
-        if not self._belongs(msg.run_id, msg.robot_id, "measurement"):
+        truth = msg.note in TRUTH_NOTES  # the simulator's: it only scores, and may trail the run
+        states = OPEN_RUN_STATES + ("completed",) if truth else OPEN_RUN_STATES
+        if not self._belongs(msg.run_id, msg.robot_id, "measurement", states):
             return
-        if msg.note == "truth":  # the simulator's noise-free ε: scores a pose fix, never used
+        if truth:
             body = {"x_mm": msg.x_mm, "y_mm": msg.y_mm, "theta_deg": msg.theta_deg}
-            self.store.put_note(self.cid, msg.robot_id, TRUTH_NOTE + msg.run_id, body)
+            self.store.put_note(self.cid, msg.robot_id, TRUTH_NOTES[msg.note] + msg.run_id, body)
         else:
             self.store.add_measurement(
                 msg.run_id, msg.robot_id, msg.x_mm, msg.y_mm, msg.theta_deg, msg.source

@@ -56,17 +56,19 @@ def _finite(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def _umbmark_point(s: StoredRun) -> tuple[list[float], str] | None:
-    """A UMBmark run's end error ``[x, y, θ°]`` (start frame) and its source, if measured."""
+def _umbmark_point(s: StoredRun) -> tuple[list[float], str, list[float] | None] | None:
+    """A UMBmark run's end error ``[x, y, θ°]`` (start frame) and its source, if measured;
+    for a line-target run also the measured rest pose ``[x, y, θ°]`` (target frame)."""
     if s.result.procedure == "umbmark" and s.measurement is not None:
         m = s.measurement
-        return [m["x_mm"], m["y_mm"], m["theta_deg"]], m["source"]
+        return [m["x_mm"], m["y_mm"], m["theta_deg"]], m["source"], None
     if s.result.procedure == "umbmark_target":
         try:
             m = line_target_measurement(s.result)
         except LineTargetError:
             return None
-        return [m.x_mm, m.y_mm, m.theta_deg], "line_target"
+        x, y, th = (float(v) for v in m.rest_pose)
+        return [m.x_mm, m.y_mm, m.theta_deg], "line_target", [x, y, math.degrees(th)]
     return None
 
 
@@ -76,6 +78,7 @@ def phase_summary(
     *,
     hands_off: bool = False,
     truths: Mapping[str, Mapping] | None = None,
+    rest_truths: Mapping[str, Mapping] | None = None,
 ) -> tuple[dict, RobotRuns]:
     """``({"linear_error_mm": [...], "umbmark": {"cw": [[x, y, θ°]...], ...}}, the runs)``.
 
@@ -88,18 +91,24 @@ def phase_summary(
     camp = robot_runs(runs, [phase])
     out: dict = {"linear_error_mm": [lr.error_mm for lr in _linears(runs, phase, hands_off)]}
     umb: dict = {"cw": [], "ccw": []}
-    sources, pairs = [], []
+    sources, eps_pairs, rest_pairs = [], [], []
     for s in runs:
         got = _umbmark_point(s) if s.phase == phase else None
         if got is None:
             continue
         umb[s.result.direction].append(got[0])
         sources.append(got[1])
+        if got[1] != "line_target":
+            continue
         truth = (truths or {}).get(s.result.run_id)
-        if truth is not None and got[1] == "line_target":
-            pairs.append((got[0], truth))
+        if truth is not None:
+            eps_pairs.append((got[0], truth))
+        rest = (rest_truths or {}).get(s.result.run_id)
+        if rest is not None:
+            rest_pairs.append((got[2], rest))
     umb.update(source_fields(sources))
-    umb.update(pose_fix_errors(pairs))
+    umb.update(pose_fix_errors(rest_pairs, "pose_fix"))
+    umb.update(pose_fix_errors(eps_pairs, "epsilon"))
     if camp.umbmarks:
         summ = umbmark.summarize(list(camp.umbmarks))
         umb["e_max_syst_mm"] = _finite(summ.e_max_syst_mm)

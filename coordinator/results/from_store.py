@@ -83,9 +83,12 @@ class RobotEntry:
         rid = self.rid
         runs = stored_runs(store, cid, rid)
         notes = store.notes(cid, rid)
-        truths = {k[len(H.TRUTH_NOTE) :]: v for k, v in notes.items() if k.startswith(H.TRUTH_NOTE)}
-        base_phase, base = phase_summary(runs, "baseline", hands_off=self.hands_off, truths=truths)
-        post_phase, post = phase_summary(runs, "post", hands_off=self.hands_off, truths=truths)
+        truth = {
+            name: {k[len(pre) :]: v for k, v in notes.items() if k.startswith(pre)}
+            for name, pre in (("truths", H.TRUTH_NOTE), ("rest_truths", H.REST_TRUTH_NOTE))
+        }
+        base_phase, base = phase_summary(runs, "baseline", hands_off=self.hands_off, **truth)
+        post_phase, post = phase_summary(runs, "post", hands_off=self.hands_off, **truth)
         for label, phase in (("baseline", base_phase), ("post", post_phase)):
             why = H.not_measured(notes, label)
             if why is not None:

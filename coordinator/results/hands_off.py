@@ -17,8 +17,16 @@ Per robot:
     result — measured and transition runs, completed, and the last try of failed ones.
 
 Per phase, under ``umbmark``: ``source`` (``line_target``, ``operator``, ``simulator``, or
-``mixed``) with the count per source in ``sources``; in simulation, hands-off,
-``pose_fix_error_mm`` and ``pose_fix_error_deg``:
+``mixed``) with the count per source in ``sources``; in simulation, hands-off, two scores of
+the self-measurement against the simulator's truth, each an RMS over the phase's runs:
+
+* ``pose_fix_error_mm`` / ``_deg``: the **end pose** the pose target measured (where the robot
+  stands after the run, target frame: the end fix and the few millimetres of odometry to the
+  stop) against the true one (note :data:`REST_TRUTH_NOTE` + run id) — the issue's "measured
+  against true end position";
+* ``epsilon_error_mm`` / ``_deg``: the UMBmark error ε the campaign uses (both fixes, carried
+  back to the start and the end of the square over the partial legs) against the true ε
+  (note :data:`TRUTH_NOTE` + run id) — what replaces the ruler, with both fixes' errors:
 
 .. math::
 
@@ -26,8 +34,7 @@ Per phase, under ``umbmark``: ``source`` (``line_target``, ``operator``, ``simul
     \qquad e_\theta = \sqrt{\tfrac1n \textstyle\sum_i \operatorname{wrap}(\theta_i -
     \theta_i^*)^2}
 
-over the phase's ``umbmark_target`` runs with a truth: the line-target ε against the
-simulator's noise-free ε* (note :data:`TRUTH_NOTE` + run id), ``pose_fix_runs`` = n. A phase
+over the pairs (measured, true), with ``pose_fix_runs`` / ``epsilon_runs`` = n. A phase
 whose UMBmarks were not sent (the capture check, :data:`CAPTURE_NOTE` + phase) says why in
 ``not_measured``.
 """
@@ -42,6 +49,10 @@ from odocal.schemas import bus
 
 #: Note key prefix of the simulator's truth ε of one run (``TRUTH_NOTE + run_id``).
 TRUTH_NOTE = "truth/"
+#: Note key prefix of the simulator's true rest pose after one run (target frame).
+REST_TRUTH_NOTE = "truth_rest/"
+#: The bus ``Measurement.note`` of each truth the simulator publishes, and its note prefix.
+TRUTH_NOTES = {"truth": TRUTH_NOTE, "truth_rest": REST_TRUTH_NOTE}
 #: Note key of what a person was asked for a hands-off robot.
 ACTIONS_NOTE = "operator_actions"
 #: Note key prefix of a phase's capture check (``CAPTURE_NOTE + phase``).
@@ -91,18 +102,19 @@ def wrap_deg(a: float) -> float:
 
 
 def pose_fix_errors(
-    pairs: Sequence[tuple[Sequence[float], Mapping[str, float]]],
+    pairs: Sequence[tuple[Sequence[float], Mapping[str, float]]], name: str = "pose_fix"
 ) -> dict:
     """RMS position and heading error of (measured ``[x, y, θ°]``, truth) pairs (module
-    docstring); empty when there are none."""
+    docstring) as ``<name>_error_mm``, ``<name>_error_deg``, ``<name>_runs``; empty when
+    there are none."""
     if not pairs:
         return {}
     d2 = [(m[0] - t["x_mm"]) ** 2 + (m[1] - t["y_mm"]) ** 2 for m, t in pairs]
     a2 = [wrap_deg(m[2] - t["theta_deg"]) ** 2 for m, t in pairs]
     return {
-        "pose_fix_error_mm": math.sqrt(sum(d2) / len(d2)),
-        "pose_fix_error_deg": math.sqrt(sum(a2) / len(a2)),
-        "pose_fix_runs": len(pairs),
+        f"{name}_error_mm": math.sqrt(sum(d2) / len(d2)),
+        f"{name}_error_deg": math.sqrt(sum(a2) / len(a2)),
+        f"{name}_runs": len(pairs),
     }
 
 

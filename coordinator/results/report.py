@@ -264,7 +264,8 @@ def _effort_section(robots: dict) -> list[str]:
     out = ["", "## Operator actions, robot time, UMBmark measurements", ""]
     out += [
         "| robot | placements | measurements | confirmations | total | robot time (s) "
-        "| source before | pose fix before (mm / °) | source after | pose fix after (mm / °) |",
+        "| source before | end pose fix / ε before (mm / °) | source after "
+        "| end pose fix / ε after (mm / °) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     notes = []
@@ -275,11 +276,12 @@ def _effort_section(robots: dict) -> list[str]:
         cells += [str(a.get("total", "–")), fmt(r.get("robot_time_s"), 0)]
         for phase in ("baseline", "calibrated"):
             u = _umb(r, phase)
-            err = u.get("pose_fix_error_mm")
-            fix = (
-                f"{fmt(err, 2)} / {fmt(u.get('pose_fix_error_deg'), 3)}" if err is not None else "–"
+            fix = " · ".join(
+                f"{fmt(u[k + '_error_mm'], 2)} / {fmt(u.get(k + '_error_deg'), 2)}"
+                for k in ("pose_fix", "epsilon")
+                if u.get(k + "_error_mm") is not None
             )
-            cells += [u.get("source") or "–", fix]
+            cells += [u.get("source") or "–", fix or "–"]
             if u.get("not_measured"):
                 notes.append(f"- {rid}, {phase}: {u['not_measured'].get('reason', '')}")
         out.append(f"| {rid} | " + " | ".join(cells) + " |")

@@ -66,8 +66,12 @@ def test_hands_off_one_placement_per_robot_on_one_station(tmp_path):
             assert abs(err) <= 3 * joint[p]["se"] + 1e-3, (rid, p, err, joint[p]["se"])
         base, post = (r["phases"][ph]["umbmark"] for ph in ("baseline", "calibrated"))
         for umb in (base, post):
-            assert umb["source"] == "line_target" and umb["pose_fix_runs"] == 2
-            assert 0 < umb["pose_fix_error_mm"] < 5 and 0 < umb["pose_fix_error_deg"] < 1.5
+            assert umb["source"] == "line_target"
+            assert umb["pose_fix_runs"] == umb["epsilon_runs"] == 2
+            # the end pose itself (one fix) is measured better than ε (both fixes, carried
+            # back over the partial legs): notes/station.md, notes/line-target.md
+            assert 0 < umb["pose_fix_error_mm"] < 3 and 0 < umb["pose_fix_error_deg"] < 1.0
+            assert 0 < umb["epsilon_error_mm"] < 5 and 0 < umb["epsilon_error_deg"] < 1.5
         assert base["e_max_syst_mm"] > 3 * post["e_max_syst_mm"], rid
         assert len(r["phases"]["baseline"]["linear_error_mm"]) == 4  # calibration straights
         assert len(r["phases"]["calibrated"]["linear_error_mm"]) == 2
