@@ -12,7 +12,10 @@
    is refused: the link goes to state ``incompatible`` and stops;
 3. reads frames (:class:`~odocal.schemas.serial_protocol.FrameDecoder`: garbage and corrupted
    frames are dropped and counted, reading resynchronises at the next 0x00), completes pending
-   requests by ``ref_seq`` and hands every other message to ``on_message``;
+   requests by ``ref_seq`` and hands every other message to ``on_message``, its robot time
+   ``t_ms`` unwrapped (:class:`~odocal.agent.robot_clock.RobotClock`: the robot's ``millis()``
+   wraps every 49.7 days; one monotonic time per session, restarted at every handshake and at
+   an unsolicited ``Hello``);
 4. on a read/write error (the robot unplugged) fails the pending requests, reports
    ``on_disconnected`` and reopens the port every ``reconnect_interval_s`` until it comes back,
    then handshakes again and reports ``on_connected``.
@@ -32,6 +35,7 @@ from dataclasses import dataclass, field
 
 import serial
 
+from odocal.agent.robot_clock import RobotClock
 from odocal.schemas import serial_protocol as sp
 
 log = logging.getLogger(__name__)
@@ -172,6 +176,7 @@ class SerialLink:
         self._lock = threading.Lock()
         self._decoder = sp.FrameDecoder()
         self._thread: threading.Thread | None = None
+        self.clock = RobotClock()
 
     # --- lifecycle ---------------------------------------------------------------------------
     def start(self) -> SerialLink:
@@ -387,6 +392,7 @@ class SerialLink:
     def _serve(self) -> None:
         hello = self._handshake()
         self.hello = hello
+        self.clock.reset()
         self.state = "connected"
         self.last_error = ""
         self.stats.connects += 1
@@ -424,7 +430,8 @@ class SerialLink:
                     w.reply = msg
                     w.event.set()
                 return
-        self._call(self.on_message, msg)
+            self.clock.reset()  # unsolicited: the robot (re)booted, its millis() from 0
+        self._call(self.on_message, self.clock.stamp(msg))
 
     def _call(self, fn: Callable | None, *args: object) -> None:
         if fn is None:

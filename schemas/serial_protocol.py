@@ -20,6 +20,9 @@ Every message is one frame::
   USB CDC endpoint buffer. The encoder refuses larger messages.
 * ``seq`` is a per-sender uint16 counter (wrapping); replies name the request's ``seq`` in
   ``ref_seq``.
+* ``t_ms`` (Telemetry, Event) is the robot's clock as the 3pi+'s ``millis()`` gives it: a uint32
+  that wraps to 0 every :data:`CLOCK_WRAP_MS` = 2³² ms (49.7 days of uptime). A host unwraps it
+  into a monotonic robot time per link session (the agent: :mod:`odocal.agent.robot_clock`).
 
 The messages, their fields and their fixed-point units are in
 :mod:`odocal.schemas.serial_messages`; import them from here.
@@ -98,6 +101,7 @@ __all__ = [
     "Accept",
     "Ack",
     "Crossing",
+    "CLOCK_WRAP_MS",
     "DELIMITER",
     "DecoderStats",
     "Direction",
@@ -152,6 +156,8 @@ log = logging.getLogger(__name__)
 
 MAX_FRAME_BYTES = 64
 DELIMITER = b"\x00"
+#: The robot clock's period: ``t_ms`` on the wire is ``millis() mod 2**32``.
+CLOCK_WRAP_MS = 1 << 32
 
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)

@@ -309,7 +309,8 @@ class Firmware(HostLink, Procedures):
         self.xfresh = np.ones(n, dtype=bool)
         self.slow_from = np.full(n, np.inf)
         self.readings = z((n, 5))
-        self.t_ms = zi(n, dtype=np.int64)
+        self.t_ms = zi(n, dtype=np.int64)  # ms since boot (never wraps here)
+        self.millis0 = zi(n, dtype=np.int64)  # millis() at boot: the wire clock, HostLink.millis
         self.commands = z((2, n))
         self._events = zi(n, dtype=np.int64)
         self.counts_now = self.c_prev  # the counts of the last control period
@@ -438,7 +439,7 @@ class Firmware(HostLink, Procedures):
         ths = np.clip(np.rint(self.oth[idx] * 1e6), lo, hi).astype(np.int64).tolist()
         cl = self.counts_now[0, idx].tolist()
         cr = self.counts_now[1, idx].tolist()
-        tm = self.t_ms[idx].tolist()
+        tm = ((self.t_ms[idx] + self.millis0[idx]) % sp.CLOCK_WRAP_MS).tolist()  # millis()
         rd = np.clip(np.rint(self.readings[idx]), 0, 1000).astype(np.int64).tolist()
         tel, out, seq = sp.Telemetry, self.out, self._seq
         ids = idx.tolist()

@@ -43,6 +43,7 @@ class HostLink:
     def boot(self, i: int, step: int, hw_counts: NDArray[np.int64]) -> None:
         """Power-up of robot ``i`` at control step ``step``: RAM cleared, EEPROM loaded, Hello."""
         self.boot_step[i] = step
+        self.millis0[i] = 0  # millis() starts at 0 at every power-up
         self.c_off[:, i] = hw_counts
         self.c_prev[:, i] = 0
         self._seq[i] = sp.SeqCounter()
@@ -82,6 +83,18 @@ class HostLink:
         self.cpr[i] = c / 1000.0
         self.k_mm[:, i] = 2.0 * math.pi * self.radius[:, i] / self.cpr[i]
         self.inv_2l[i] = 0.5 / self.half_wheelbase[i]
+
+    def millis(self, i: int) -> int:
+        """Robot ``i``'s ``millis()`` at its last control period, as the wire carries it:
+        ``(t_ms + millis0) mod 2**32`` (it wraps every 49.7 days, :data:`~odocal.schemas.
+        serial_protocol.CLOCK_WRAP_MS`)."""
+        return int(self.t_ms[i] + self.millis0[i]) % sp.CLOCK_WRAP_MS
+
+    def set_millis(self, i: int, ms: int, step: int) -> None:
+        """Make robot ``i``'s ``millis()`` read ``ms`` at control step ``step``, as if it had
+        been powered up ``ms`` milliseconds earlier (a test reaches the 2³² ms wrap without
+        simulating 49.7 days). Its time since boot, which drives the firmware, is unchanged."""
+        self.millis0[i] = int(ms) - (step - int(self.boot_step[i])) * self.config.control_period_ms
 
     def send(self, i: int, msg: sp.RobotMessage) -> None:
         self.out[i].append(msg)

@@ -209,6 +209,12 @@ class Fleet(FirmwareHooks):
         self.firmware.boot(i, self.step_index, self.physics.counts()[:, i])
         self._flush_output()
 
+    def set_millis(self, robot: int | str, ms: int) -> None:
+        """The robot's ``millis()`` reads ``ms`` now, as if it had been powered up that long ago
+        (its clock on the wire wraps at 2³² ms, 49.7 days, as the real 3pi+'s does; this lets a
+        run cross the wrap). A power cycle starts it at 0 again."""
+        self.firmware.set_millis(self.robot(robot), ms, self.step_index)
+
     # -------------------------------------------------------------------------- the world
     @property
     def measurements(self) -> list[SerialRunMeasurement]:

@@ -112,7 +112,7 @@ class Procedures:
                 seq=self._next_seq(i),
                 run_id=ctx.run.run_id if ctx else 0,
                 kind=kind,
-                t_ms=int(self.t_ms[i]),
+                t_ms=self.millis(i),
                 counts_left=cl,
                 counts_right=cr,
                 arg=arg,

@@ -162,7 +162,7 @@ int Rig::run_until_idle(uint32_t max_ms) {
   do {
     step();
     ++n;
-  } while (fw.state() != odocal::ST_IDLE && now_ms < end);
+  } while (fw.state() != odocal::ST_IDLE && static_cast<int32_t>(now_ms - end) < 0);
   return n;
 }
 

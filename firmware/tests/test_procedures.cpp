@@ -349,6 +349,30 @@ TEST(linear_reports_odometric_distance) {
   CHECK_NEAR(res.v[RES_Y] / 1000.0, 0.0, 10.0);
 }
 
+TEST(a_run_across_the_millis_wrap_runs_to_the_end) {
+  // millis() is a uint32: after 49.7 days it wraps to 0. Robot time 3 s before the wrap, then
+  // an 8 s run: no early timeout, telemetry every 100 ms throughout, every t_ms the wire's u32.
+  Fixture f(strip());
+  f.rig.now_ms = 1000u - 3000u;  // boot at 1000: time since boot 2^32 - 3000 ms
+  f.rig.bot.place(-150.0, 0.0, 0.0);
+  f.log.clear();
+  f.rig.send(run_msg(61, 70001, PROC_LINEAR, DIR_CCW, 1, 70, 500, 100));
+  f.rig.run_until_idle(60000);
+  CHECK_EQ(shape(f.msgs()),
+           "Accept Event(run_start) Segment(0) Event(segment_end) Result(0) Event(run_end)");
+  const std::vector<Message> tm = of_type(f.msgs(), T_TELEMETRY);
+  CHECK(tm.size() > 60);
+  int wraps = 0;
+  for (size_t i = 1; i < tm.size(); ++i) {
+    CHECK_EQ(tm[i].u(TM_T) - tm[i - 1].u(TM_T), 100u);
+    wraps += tm[i].u(TM_T) < tm[i - 1].u(TM_T);
+  }
+  CHECK_EQ(wraps, 1);
+  const Message start = of_type(f.msgs(), T_EVENT, EV_RUN_START)[0];
+  CHECK(start.u(EV_T) > 0xFFFFFFFFu - 3000u);
+  CHECK_NEAR(of_type(f.msgs(), T_SEGMENT)[0].v[SEG_DURATION], 500.0 / 70.0 * 1000.0, 300.0);
+}
+
 TEST(linear_with_laps_is_rejected) {
   Fixture f(strip());
   f.log.clear();

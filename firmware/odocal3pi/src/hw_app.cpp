@@ -122,7 +122,7 @@ bool calibrate_line_sensors() {
       odocal::hw::encoders_read(&l, &r, &t_us, age);
       const int32_t pos = ((r - r0) - (l - l0)) / 2;  // + when turned left (ccw)
       const int32_t err = targets[phase] - pos;
-      if ((phase == 1 ? err >= 0 : err <= 0) || millis() > t_end) break;
+      if ((phase == 1 ? err >= 0 : err <= 0) || static_cast<int32_t>(millis() - t_end) > 0) break;
       const int16_t s = err > 0 ? speed : static_cast<int16_t>(-speed);
       odocal::hw::motors_set(static_cast<int16_t>(-s), s);
       uint16_t raw[5];

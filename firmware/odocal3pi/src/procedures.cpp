@@ -699,14 +699,15 @@ void Robot::control(const Inputs& in, Outputs* out) {
     s.lp.battery_low_ms = 0;
   }
 
-  if (s.telem_period > 0 && s.t_ms >= s.telem_next) {
+  // times are uint32 ms that wrap (millis(), 49.7 days): compare by the signed difference
+  if (s.telem_period > 0 && static_cast<int32_t>(s.t_ms - s.telem_next) >= 0) {
     s.telem_next += s.telem_period;
     send_telemetry();
   }
   if (tick[0] || tick[1]) on_tick(static_cast<uint8_t>((tick[0] ? 1 : 0) | (tick[1] ? 2 : 0)));
   if (xmask) on_crossings(xmask);
   if (s.mode != ST_RUNNING) return;
-  if (s.has_deadline && s.t_ms >= s.deadline_ms) {
+  if (s.has_deadline && static_cast<int32_t>(s.t_ms - s.deadline_ms) >= 0) {
     abort_run(AB_TIMEOUT);
   } else if (lost) {
     abort_run(AB_LINE_LOST);
