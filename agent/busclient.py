@@ -4,9 +4,9 @@ Agents, the simulated fleet and the coordinator all speak through these helpers 
 sample carries its schema encoding and every receiver decodes through a counting
 :class:`~odocal.schemas.bus.BusDecoder` that never raises into a Zenoh callback.
 
-QoS: events, results, measurements and approved parameters are published **reliable with
-congestion control BLOCK** (never dropped; a slow subscriber stalls the publisher);
-telemetry, truth and campaign progress with **DROP** (best effort). All of a run's
+QoS: events, results, measurements, their acknowledgements and approved parameters are
+published **reliable with congestion control BLOCK** (never dropped; a slow subscriber stalls
+the publisher); telemetry, truth and campaign progress with **DROP** (best effort). All of a run's
 publications share one priority (``DATA``), so from one session they arrive in the order they
 were sent: a run's telemetry before its result.
 
@@ -37,7 +37,7 @@ from odocal.schemas import keys as K
 
 log = logging.getLogger(__name__)
 
-RELIABLE_TYPES = (B.RunEvent, B.RunResult, B.Measurement, B.ApprovedParams)
+RELIABLE_TYPES = (B.RunEvent, B.RunResult, B.Measurement, B.MeasurementAck, B.ApprovedParams)
 
 
 def encoding(msg: B.BusMessage | type[B.BusMessage]) -> zenoh.Encoding:
@@ -362,6 +362,10 @@ class BusClient:
 
     def publish_measurement(self, m: B.Measurement) -> bool:
         return self.publisher(self.keys.measure(m.robot_id), B.Measurement).put(m)
+
+    def publish_measurement_ack(self, ack: B.MeasurementAck) -> bool:
+        """Answer a measurement on ``robot/<id>/measure_ack`` (the coordinator's)."""
+        return self.publisher(self.keys.measure_ack(ack.robot_id), B.MeasurementAck).put(ack)
 
     def publish_params(self, approved: B.ApprovedParams) -> bool:
         """Announce newly approved parameters: the robot's agent writes them at once."""

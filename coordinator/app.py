@@ -19,6 +19,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from odocal.agent import zsession
+from odocal.coordinator.campaign.measure_ack import MeasurementDesk
 from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
 from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped, Progress
@@ -277,6 +278,7 @@ def _run_fleet(args) -> int:
             on_change=update,
         )  # fmt: skip
         signals.stop = runner.abort
+        stack.callback(MeasurementDesk(store, fb, cid).close)  # after the runner: it reads back
         viz = CampaignRerun(recorder_from_args(args, cid, out_dir, robots=robots))
         viz.attach(fb)
         if rp is not None:

@@ -156,13 +156,24 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", help="directory for one file per robot (default: stdout)")
     _store_arg(q)
 
-    p = sub.add_parser("measure", help="publish a UMBmark end-pose measurement on the bus")
+    p = sub.add_parser(
+        "measure",
+        help="publish a UMBmark end-pose measurement on the bus and wait for the coordinator",
+        description="Exit status: 0 stored, 2 refused here (bounds, run id), 3 refused by the "
+        "coordinator (the reason is printed), 4 no answer within --timeout.",
+    )
     p.add_argument("robot", nargs="?")
     p.add_argument("run_id", nargs="?")
     p.add_argument("--x", type=float, help="mm along the start heading")
     p.add_argument("--y", type=float, help="mm to the left of the start heading")
     p.add_argument("--theta", type=float, help="degrees, CCW positive")
     p.add_argument("--file", help="a measurements file (CSV or JSON) instead")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        help="seconds to wait for each acknowledgement (default %(default)s; 0: do not wait)",
+    )
     p.add_argument("--fleet", default="default")
     zsession.add_zenoh_arguments(p)
 
@@ -285,9 +296,9 @@ def _publish_params(args, robot: str, params) -> None:
 
 
 def cmd_measure(args) -> int:
+    from odocal.coordinator.campaign.measure_ack import deliver
     from odocal.coordinator.campaign.operator import MeasurementRecord, load_measurements
     from odocal.schemas import bus
-    from odocal.schemas.keys import Keys
 
     if args.file:
         records = load_measurements(args.file)
@@ -311,18 +322,17 @@ def cmd_measure(args) -> int:
             print(f"measure: {r.robot} {r.run_id}: {problem}; nothing published", file=sys.stderr)
             return 2
         messages.append(msg)
-    keys = Keys(args.fleet)
     session = zsession.open_session(zsession.config_from_args(args))
     try:
-        for msg in messages:
-            session.put(keys.measure(msg.robot_id), bus.encode(msg), encoding=bus.encoding_of(msg))
-            print(
-                f"{msg.robot_id} {msg.run_id}: x {msg.x_mm} mm, y {msg.y_mm} mm, "
-                f"theta {msg.theta_deg} deg (stored if it is that robot's open run)"
-            )
+        deliveries = deliver(session, args.fleet, messages, max(0.0, args.timeout))
     finally:
         zsession.close_session(session)
-    return 0
+    for d in deliveries:
+        if args.timeout <= 0:
+            print(f"{d.summary}: published (not waiting for an answer)")
+        else:
+            print(d.describe(), file=sys.stdout if d.exit_code == 0 else sys.stderr)
+    return 0 if args.timeout <= 0 else max(d.exit_code for d in deliveries)
 
 
 def _measurement_problem(msg, bus) -> str:

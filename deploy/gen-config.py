@@ -44,7 +44,8 @@ def _chunk(value: str) -> str:
 #: What an agent may publish, declare or answer under its own ``robot/<id>/``: its liveliness
 #: token, its info and cmd queryables, its telemetry, events and results, and (simulation) the
 #: truth. Not ``measure``: an end-pose measurement is an operator's (the coordinator's
-#: ``measure`` command), never a robot's word about itself.
+#: ``measure`` command), never a robot's word about itself; nor ``measure_ack``, the
+#: coordinator's answer to one.
 AGENT_TOPICS = ("alive", "info", "cmd", "telemetry", "event", "result", "truth")
 
 
@@ -54,9 +55,9 @@ def access_control(fleet: str, robots: list[str]) -> dict:
     Default deny. Every known identity (``coordinator``, ``observer``, ``agent-<id>``) may
     subscribe to and discover ``odocal/**``, query robot status and approved
     parameters, and receive whatever the router forwards; only ``coordinator`` may publish
-    parameters, serve them, and query ``robot/*/cmd``; ``agent-<id>`` may publish, declare
-    queryables and liveliness tokens, and reply, only on the :data:`AGENT_TOPICS` of
-    ``odocal/<fleet>/robot/<id>/``.
+    parameters, measurements and the answers to them, serve parameters, and query
+    ``robot/*/cmd``; ``agent-<id>`` may publish, declare queryables and liveliness tokens, and
+    reply, only on the :data:`AGENT_TOPICS` of ``odocal/<fleet>/robot/<id>/``.
     """
     rules = [
         {
@@ -89,6 +90,7 @@ def access_control(fleet: str, robots: list[str]) -> dict:
                 "odocal/*/params/**",
                 "odocal/*/campaign/*/progress",
                 "odocal/*/robot/*/measure",
+                "odocal/*/robot/*/measure_ack",
             ],
         },
         {

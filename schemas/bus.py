@@ -19,6 +19,7 @@ message                key (``odocal/<fleet>/...``)  how                        
 :class:`RunEvent`      ``robot/<id>/event``        put                             BLOCK
 :class:`RunResult`     ``robot/<id>/result``       put                             BLOCK
 :class:`Measurement`   ``robot/<id>/measure``      put                             BLOCK
+:class:`MeasurementAck`  ``robot/<id>/measure_ack``  put (the coordinator)         BLOCK
 :class:`TruthBatch`    ``robot/<id>/truth``        put (simulator only)            DROP
 :class:`ApprovedParams`  ``params/<id>``           reply to a query, and put       BLOCK
 :class:`CampaignProgress`  ``campaign/<cid>/progress``  put                        DROP
@@ -35,6 +36,7 @@ import msgspec
 
 from odocal.schemas.bus_messages import (
     CMD_CODES,
+    MEASUREMENT_REFUSALS,
     MESSAGE_TYPES,
     AnyMessage,
     ApprovedParams,
@@ -50,6 +52,7 @@ from odocal.schemas.bus_messages import (
     HeadingDeg,
     LinkInfo,
     Measurement,
+    MeasurementAck,
     Procedure,
     Reading,
     RobotInfo,
@@ -84,8 +87,10 @@ __all__ = [
     "EventKind",
     "HeadingDeg",
     "LinkInfo",
+    "MEASUREMENT_REFUSALS",
     "MESSAGE_TYPES",
     "Measurement",
+    "MeasurementAck",
     "Procedure",
     "Reading",
     "RobotInfo",

@@ -344,6 +344,35 @@ class Measurement(BusMessage, **_tag("Measurement", 1)):
     t_unix_s: float = 0.0
 
 
+#: ``MeasurementAck.code`` values (why a measurement was not stored).
+MEASUREMENT_REFUSALS = (
+    "unknown_run",  # the campaign has no run of that id
+    "wrong_robot",  # the run is another robot's
+    "not_open",  # the run is not planned or running (completed, aborted, failed): too late
+    "invalid",  # the payload is not a valid Measurement (a field out of bounds, ...)
+    "not_stored",  # the store did not take it (a full or read-only disk: the coordinator's log)
+)
+
+
+# --- robot/<id>/measure_ack -------------------------------------------------------------------
+class MeasurementAck(BusMessage, **_tag("MeasurementAck", 1)):
+    """The coordinator's answer to a :class:`Measurement`: ``stored`` (durably, for that run)
+    or ``refused`` with a ``code`` from :data:`MEASUREMENT_REFUSALS` and a human-readable
+    ``reason``. Published on ``robot/<id>/measure_ack`` by the coordinator running the campaign
+    the run id names (``<campaign_id>.…``), once per measurement it receives; ``robot_id``,
+    ``run_id`` and ``measured_unix_s`` (the measurement's ``t_unix_s``) say which one.
+    """
+
+    robot_id: str
+    run_id: str
+    status: Literal["stored", "refused"]
+    code: str = ""
+    reason: str = ""
+    campaign_id: str = ""
+    measured_unix_s: float = 0.0
+    t_unix_s: float = 0.0
+
+
 # --- robot/<id>/truth --------------------------------------------------------------------------
 class TruthBatch(BusMessage, **_tag("TruthBatch", 1)):
     """Simulator ground truth, columnar: ``t_ms`` simulated time (ms since the fleet started);
@@ -402,6 +431,7 @@ MESSAGE_TYPES: tuple[type[BusMessage], ...] = (
     RunEvent,
     RunResult,
     Measurement,
+    MeasurementAck,
     TruthBatch,
     ApprovedParams,
     CampaignProgress,
@@ -416,6 +446,7 @@ AnyMessage = (
     | RunEvent
     | RunResult
     | Measurement
+    | MeasurementAck
     | TruthBatch
     | ApprovedParams
     | CampaignProgress

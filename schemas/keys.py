@@ -9,6 +9,7 @@ Key space (prefix ``odocal/<fleet>/``; the fleet defaults to ``default``)::
     odocal/<fleet>/robot/<id>/event          publication: RunEvent         (BLOCK)
     odocal/<fleet>/robot/<id>/result         publication: RunResult        (BLOCK)
     odocal/<fleet>/robot/<id>/measure        publication: Measurement      (BLOCK)
+    odocal/<fleet>/robot/<id>/measure_ack    publication: MeasurementAck   (BLOCK, the coordinator)
     odocal/<fleet>/robot/<id>/truth          publication: TruthBatch       (simulator only)
     odocal/<fleet>/params/<id>               queryable + publication: ApprovedParams
     odocal/<fleet>/campaign/<cid>/progress   publication: CampaignProgress
@@ -28,7 +29,9 @@ from typing import Literal, get_args
 PREFIX = "odocal"
 DEFAULT_FLEET = "default"
 
-RobotTopic = Literal["alive", "info", "cmd", "telemetry", "event", "result", "measure", "truth"]
+RobotTopic = Literal[
+    "alive", "info", "cmd", "telemetry", "event", "result", "measure", "measure_ack", "truth"
+]
 ROBOT_TOPICS: tuple[str, ...] = get_args(RobotTopic)
 
 CHUNK_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
@@ -117,6 +120,9 @@ class Keys:
 
     def measure(self, robot_id: str) -> str:
         return self.robot(robot_id, "measure")
+
+    def measure_ack(self, robot_id: str) -> str:
+        return self.robot(robot_id, "measure_ack")
 
     def truth(self, robot_id: str) -> str:
         return self.robot(robot_id, "truth")

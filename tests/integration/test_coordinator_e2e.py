@@ -46,16 +46,25 @@ def _free_port() -> int:
 def test_run_fleet_sim_calibrates_every_robot(tmp_path):
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     progress: queue.Queue = queue.Queue()
-    # a bystander watching campaign/<cid>/progress (it dials the coordinator until it is up)
+    acks: queue.Queue = queue.Queue()
+    # a bystander watching campaign/<cid>/progress and the coordinator's answers to the
+    # simulator's measurements (it dials the coordinator until it is up)
     watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
-    sub = watcher.declare_subscriber(
-        Keys("e2e").all_progress(),
-        lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
-    )
+    subs = [
+        watcher.declare_subscriber(
+            Keys("e2e").all_progress(),
+            lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
+        ),
+        watcher.declare_subscriber(
+            Keys("e2e").all_robots("measure_ack"),
+            lambda s: acks.put(bus.decode(s.payload.to_bytes(), bus.MeasurementAck)),
+        ),
+    ]
     try:
         proc = run_fleet(tmp_path, "--listen", endpoint)
     finally:
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
         zsession.close_session(watcher)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     seen = [progress.get_nowait() for _ in range(progress.qsize())]
@@ -82,6 +91,11 @@ def test_run_fleet_sim_calibrates_every_robot(tmp_path):
     assert "| A | calibrated" in report and (tmp_path / "out" / "fig5_umbmark.png").exists()
 
     _check_recording(tmp_path / "out")
+    with sqlite3.connect(tmp_path / "out" / "odocal.sqlite") as c:
+        measured = {r for (r,) in c.execute("SELECT run_id FROM measurements")}
+    answers = [acks.get_nowait() for _ in range(acks.qsize())]
+    assert len(measured) == 2 * (4 + 4)  # every UMBmark run, baseline and post
+    assert measured <= {a.run_id for a in answers if a.status == "stored"}
 
 
 def _check_recording(out):

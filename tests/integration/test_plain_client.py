@@ -66,6 +66,8 @@ FIELDS = {
                     "started_unix_s", "ended_unix_s"},
     "Measurement/1": {"robot_id", "run_id", "x_mm", "y_mm", "theta_deg", "source", "sd_xy_mm",
                       "sd_theta_deg", "note", "t_unix_s"},
+    "MeasurementAck/1": {"robot_id", "run_id", "status", "code", "reason", "campaign_id",
+                         "measured_unix_s", "t_unix_s"},
     "TruthBatch/1": {"robot_id", "run_id", "batch_seq", "track", "t_ms", "x_mm", "y_mm",
                      "theta_rad", "t_unix_s"},
     "ApprovedParams/1": {"robot_id", "params", "campaign_id", "note", "approved_unix_s"},
@@ -87,6 +89,8 @@ COORDINATOR = textwrap.dedent(
         elif isinstance(m, B.ApprovedParams):
             pub = bus.publisher(bus.keys.params("nobody"), B.ApprovedParams)
             m = B.ApprovedParams(robot_id="nobody", params=m.params, campaign_id="c1")
+        elif isinstance(m, B.MeasurementAck):
+            pub = bus.publisher(bus.keys.measure_ack(m.robot_id), B.MeasurementAck)
         else:
             continue
         assert pub.wait_matching(10)
@@ -207,7 +211,8 @@ def test_a_plain_client_decodes_every_message_type() -> None:
         in_force = None
         end = time.monotonic() + 60
         wanted = {"TelemetryBatch/1", "RunEvent/1", "RunResult/1", "Measurement/1",
-                  "TruthBatch/1", "ApprovedParams/1", "CampaignProgress/1"}  # fmt: skip
+                  "MeasurementAck/1", "TruthBatch/1", "ApprovedParams/1",
+                  "CampaignProgress/1"}  # fmt: skip
         while (not wanted <= set(seen) or in_force is None) and time.monotonic() < end:
             key, payload, enc = samples.get(timeout=max(0.1, end - time.monotonic()))
             if key == own:

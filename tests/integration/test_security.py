@@ -315,8 +315,9 @@ def test_authorised_path(bus):
     bus["witness"].until(lambda it: it == (KEYS.params("A"), b"params " + tag))  # all may read
     assert ok_replies(co, KEYS.cmd("A"), b"run " + tag) == [b"ok:run " + tag]
     bus["qa"].until(lambda it: it == (KEYS.cmd("A"), b"run " + tag))
-    # operator measurements and campaign progress come from the coordinator too
-    for key in (KEYS.measure("A"), KEYS.progress("c1")):
+    # operator measurements, their acknowledgements and campaign progress come from the
+    # coordinator too
+    for key in (KEYS.measure("A"), KEYS.measure_ack("A"), KEYS.progress("c1")):
         co.put(key, b"coordinator " + tag, congestion_control=zenoh.CongestionControl.BLOCK)
         bus["at_a"].until(lambda it, key=key: it == (key, b"coordinator " + tag))
     # the agent fetches its approved parameters from the coordinator's queryable
@@ -327,10 +328,12 @@ def test_authorised_path(bus):
 
 FORGERIES = {
     # sender: (forged puts, forged command queries, allowed query that follows them)
-    "agent-B": ([KEYS.params("A"), KEYS.result("A")], [KEYS.cmd("A")], KEYS.info("A")),
-    "observer": ([KEYS.params("A"), KEYS.event("A")], [KEYS.cmd("A"), KEYS.cmd("B")],
-                 KEYS.info("A")),
-    "agent-A": ([KEYS.params("A"), KEYS.params("B"), KEYS.result("B"), KEYS.measure("A")],
+    "agent-B": ([KEYS.params("A"), KEYS.result("A"), KEYS.measure_ack("A")], [KEYS.cmd("A")],
+                KEYS.info("A")),
+    "observer": ([KEYS.params("A"), KEYS.event("A"), KEYS.measure_ack("A")],
+                 [KEYS.cmd("A"), KEYS.cmd("B")], KEYS.info("A")),
+    "agent-A": ([KEYS.params("A"), KEYS.params("B"), KEYS.result("B"), KEYS.measure("A"),
+                 KEYS.measure_ack("A")],
                 [KEYS.cmd("B")],
                 KEYS.info("B")),
     "coordinator": ([KEYS.result("A"), KEYS.telemetry("B")], [], KEYS.info("A")),
