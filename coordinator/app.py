@@ -279,7 +279,11 @@ def _run_fleet(args) -> int:
         )  # fmt: skip
         signals.stop = runner.abort
         stack.callback(MeasurementDesk(store, fb, cid).close)  # after the runner: it reads back
-        viz = CampaignRerun(recorder_from_args(args, cid, out_dir, robots=robots))
+        recorder = recorder_from_args(args, cid, out_dir, robots=robots)
+        viz = CampaignRerun(recorder, keep=store.put_telemetry)  # samples kept for a resume
+        stack.callback(viz.close)  # before the store closes: a stop keeps what has finished
+        if args.resume:
+            viz.replay(store, cid)  # the runs done before: the new fleet.rrd holds every run
         viz.attach(fb)
         if rp is not None:
             stack.enter_context(rp)

@@ -117,6 +117,29 @@ def _run_fleet_parser(sub) -> None:
     zsession.add_zenoh_arguments(p, default_connect=(), default_listen=(zsession.DEFAULT_ENDPOINT,))
 
 
+def _measure_parser(sub) -> None:
+    p = sub.add_parser(
+        "measure",
+        help="publish a UMBmark end-pose measurement on the bus and wait for the coordinator",
+        description="Exit status: 0 stored, 2 refused here (bounds, run id), 3 refused by the "
+        "coordinator (the reason is printed), 4 no answer within --timeout.",
+    )
+    p.add_argument("robot", nargs="?")
+    p.add_argument("run_id", nargs="?")
+    p.add_argument("--x", type=float, help="mm along the start heading")
+    p.add_argument("--y", type=float, help="mm to the left of the start heading")
+    p.add_argument("--theta", type=float, help="degrees, CCW positive")
+    p.add_argument("--file", help="a measurements file (CSV or JSON) instead")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        help="seconds to wait for each acknowledgement (default %(default)s; 0: do not wait)",
+    )
+    p.add_argument("--fleet", default="default")
+    zsession.add_zenoh_arguments(p)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="odocal-coordinator",
@@ -130,10 +153,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("status", help="campaigns and robots in the store")
     _store_arg(p)
 
-    p = sub.add_parser("report", help="regenerate a campaign's results.json and report.md")
+    p = sub.add_parser(
+        "report",
+        help="regenerate a campaign's results.json and report.md (and, with --rerun save, its "
+        "fleet.rrd from the store: every completed run)",
+    )
     p.add_argument("campaign")
     p.add_argument("--out", help="directory (default: beside the store, CAMPAIGN/)")
     _store_arg(p)
+    add_rerun_arguments(p, default="off")
 
     p = sub.add_parser("params", help="show, history, rollback or export robot parameters")
     psub = p.add_subparsers(dest="params_cmd", metavar="ACTION", required=True)
@@ -156,26 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", help="directory for one file per robot (default: stdout)")
     _store_arg(q)
 
-    p = sub.add_parser(
-        "measure",
-        help="publish a UMBmark end-pose measurement on the bus and wait for the coordinator",
-        description="Exit status: 0 stored, 2 refused here (bounds, run id), 3 refused by the "
-        "coordinator (the reason is printed), 4 no answer within --timeout.",
-    )
-    p.add_argument("robot", nargs="?")
-    p.add_argument("run_id", nargs="?")
-    p.add_argument("--x", type=float, help="mm along the start heading")
-    p.add_argument("--y", type=float, help="mm to the left of the start heading")
-    p.add_argument("--theta", type=float, help="degrees, CCW positive")
-    p.add_argument("--file", help="a measurements file (CSV or JSON) instead")
-    p.add_argument(
-        "--timeout",
-        type=float,
-        default=10.0,
-        help="seconds to wait for each acknowledgement (default %(default)s; 0: do not wait)",
-    )
-    p.add_argument("--fleet", default="default")
-    zsession.add_zenoh_arguments(p)
+    _measure_parser(sub)
 
     p = sub.add_parser("tracks", help="write the printable tracks as 1:1 SVG files")
     p.add_argument(
@@ -234,6 +243,10 @@ def cmd_report(args) -> int:
         results = campaign_results(store, camp["id"], camp["fleet"])
         write_results(results, out / "results.json")
         print(write_report(results, out))
+        if args.rerun != "off":
+            from odocal.coordinator.recording.replay import rebuild_from_args
+
+            print(rebuild_from_args(args, store, camp["id"], out, results))
     return 0
 
 

@@ -2,55 +2,77 @@
 
 The :class:`~odocal.coordinator.fleet_bus.FleetBus` hooks feed this adapter telemetry and
 (simulation) truth batches as they arrive; they are buffered per run and, when the run's
-result comes in, handed to :class:`~odocal.coordinator.recording.recorder.FleetRecorder` as one
-batch (whole strips and ``send_columns``; never per-sample logging).
+result comes in, taken as that attempt's samples (the bus delivers one agent's telemetry
+before its result: one ordered subscriber) and handed, off the bus thread and in the order the
+results came, to :func:`~odocal.coordinator.recording.replay.log_run_data` (whole strips and
+``send_columns``; never per-sample logging). With ``keep`` set, each completed run's samples
+are also packed (:meth:`~odocal.coordinator.recording.run_data.RunData.pack`) and handed to it
+— the coordinator's store keeps them, and a resumed campaign (:meth:`CampaignRerun.replay`) or
+``report --rerun save`` draws those runs again.
 
-Frames: a robot's odometry is relative to its start pose; it is drawn on the printed track by
-composing it with the track's nominal start pose for the run's direction
-(:meth:`odocal.schemas.tracks.Circuit.start_pose` and friends). The simulator's truth is
-already in the track frame. The timeline ``sim_time`` is each robot's own clock (seconds since
-it booted): monotonic per robot, so a robot's runs follow each other, and shared by all robots
-of a simulated fleet.
+Bounded: at most :data:`BUFFER_SAMPLES` samples per run and :data:`BUFFER_RUNS` runs are
+buffered (a flood of telemetry, or telemetry of runs that never finish, is dropped and counted
+in :attr:`CampaignRerun.dropped`).
 """
 
 from __future__ import annotations
 
+import logging
+import queue
 import threading
-import time
-from collections import defaultdict
-
-import numpy as np
+from collections import Counter, defaultdict
+from collections.abc import Callable
 
 from odocal.coordinator.recording.recorder import FleetRecorder
+from odocal.coordinator.recording.replay import (
+    Replayed,
+    StoredRuns,
+    default_tracks,
+    log_run_data,
+    replay_store,
+)
+from odocal.coordinator.recording.run_data import MAX_SAMPLES, RunData
 from odocal.schemas import bus
-from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare, pose_track_to_world
 
-TRACK_NAME = {"circuit": "circuit/0", "linear": "linear/0", "umbmark": "umbmark/0"}
+log = logging.getLogger(__name__)
 
-
-def default_tracks(arc_radius_mm: float = 150.0) -> dict[str, object]:
-    """The three printed tracks of a campaign, as drawn on the floor view."""
-    return {
-        "circuit/0": Circuit(arc_radius_mm=arc_radius_mm),
-        "linear/0": LinearStrip(),
-        "umbmark/0": UMBmarkSquare(),
-    }
+#: Samples buffered per run (the packed run keeps at most MAX_SAMPLES of them).
+BUFFER_SAMPLES = 4 * MAX_SAMPLES
+#: Runs with buffered samples at any time; beyond, the oldest run's samples are dropped.
+BUFFER_RUNS = 4096
 
 
 class CampaignRerun:
-    """Buffers bus data per run and logs each run once its result arrives."""
+    """Buffers bus data per run and logs each run once its result arrives.
 
-    def __init__(self, recorder: FleetRecorder, tracks: dict[str, object] | None = None) -> None:
+    Parameters
+    ----------
+    recorder
+        Where runs are drawn (``off``: nothing is buffered, nothing kept).
+    keep
+        ``keep(run_id, body)`` for every completed run's packed samples (the store's
+        ``put_telemetry``), from the logging thread.
+    """
+
+    def __init__(
+        self,
+        recorder: FleetRecorder,
+        tracks: dict[str, object] | None = None,
+        *,
+        keep: Callable[[str, bytes], object] | None = None,
+    ) -> None:
         self.recorder = recorder
         self.tracks = tracks or default_tracks()
+        self.keep = keep
         recorder.log_tracks(self.tracks)
-        self._t0 = time.time()
         self._lock = threading.Lock()
         self._telemetry: dict[str, list[bus.TelemetryBatch]] = defaultdict(list)
         self._truth: dict[str, list[bus.TruthBatch]] = defaultdict(list)
+        self._samples: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
         self.runs_logged = 0
-        self.grace_s = 1.0
-        self._pending: dict[str, tuple[threading.Timer, bus.RunResult]] = {}
+        self._queue: queue.Queue = queue.Queue()
+        self._worker: threading.Thread | None = None
 
     def attach(self, fleet_bus) -> None:
         """Hook the bus (nothing when the recorder is off: telemetry and truth then go
@@ -61,89 +83,84 @@ class CampaignRerun:
         fleet_bus.on_truth.append(self.on_truth)
         fleet_bus.on_result.append(lambda msg, _raw: self.on_result(msg))
 
+    def _room(self, run_id: str, n: int) -> bool:
+        """Whether ``n`` more samples of ``run_id`` may be buffered (lock held)."""
+        if run_id not in self._telemetry and run_id not in self._truth:
+            while len(self._samples) >= BUFFER_RUNS:
+                oldest = next(iter(self._samples))
+                self._telemetry.pop(oldest, None)
+                self._truth.pop(oldest, None)
+                self.dropped["runs evicted"] += 1
+                del self._samples[oldest]
+        if self._samples[run_id] + n > BUFFER_SAMPLES:
+            self.dropped["samples over the per-run cap"] += n
+            return False
+        self._samples[run_id] += n
+        return True
+
     def on_telemetry(self, b: bus.TelemetryBatch) -> None:
         if b.run_id:
             with self._lock:
-                self._telemetry[b.run_id].append(b)
+                if self._room(b.run_id, len(b.t_ms)):
+                    self._telemetry[b.run_id].append(b)
 
     def on_truth(self, b: bus.TruthBatch) -> None:
         if b.run_id:
             with self._lock:
-                self._truth[b.run_id].append(b)
+                if self._room(b.run_id, len(b.t_ms)):
+                    self._truth[b.run_id].append(b)
 
     def on_result(self, r: bus.RunResult) -> None:
-        """Log the run a moment later: the last telemetry and truth batches travel on other
-        keys and may be delivered after the result (each subscriber has its own thread)."""
-        timer = threading.Timer(self.grace_s, self._log_run, args=(r,))
-        timer.daemon = True
+        """Take the attempt's samples now; draw them on the logging thread."""
         with self._lock:
-            self._pending[r.run_id] = (timer, r)
-        timer.start()
-
-    def _log_run(self, r: bus.RunResult) -> None:
-        with self._lock:
-            if self._pending.pop(r.run_id, None) is None:
-                return
             tel = self._telemetry.pop(r.run_id, [])
             truth = self._truth.pop(r.run_id, [])
-        if not tel:
+            self._samples.pop(r.run_id, None)
+            if self._worker is None:
+                self._worker = threading.Thread(target=self._work, name="rerun", daemon=True)
+                self._worker.start()
+        self._queue.put((r, tel, truth))
+
+    def _work(self) -> None:
+        while (job := self._queue.get()) is not None:
+            try:
+                self._log_run(*job)
+            except Exception:  # noqa: BLE001 - one run's drawing must not stop the others
+                log.exception("rerun: logging run %s failed", job[0].run_id)
+
+    def _log_run(self, r: bus.RunResult, tel: list, truth: list) -> None:
+        data = RunData.from_batches(r, tel, truth)
+        if data is None:
             return
-        t_ms = np.concatenate([np.asarray(b.t_ms, float) for b in tel])
-        order = np.argsort(t_ms, kind="stable")
-
-        def col(name: str) -> np.ndarray:
-            return np.concatenate([np.asarray(getattr(b, name), float) for b in tel])[order]
-
-        t_ms = t_ms[order]
-        odom = np.c_[col("x_mm"), col("y_mm"), col("theta_rad")]
-        track_name = TRACK_NAME.get(r.procedure, f"{r.procedure}/0")
-        track = self.tracks.get(track_name)
-        if track is not None:
-            odom = pose_track_to_world(odom, track.start_pose(r.direction))
-        counts = np.c_[col("counts_left"), col("counts_right")]
-        t_s = t_ms / 1000.0  # the robot's own clock: monotonic per robot, shared in simulation
-        sensors = np.concatenate([np.asarray(b.sensors, float).reshape(-1, 5) for b in tel])[order]
-        speeds = None
-        if len(t_s) > 1 and r.params is not None:
-            rate = np.gradient(counts, t_s, axis=0)
-            radii = np.array([r.params.wheel_radius_left_mm, r.params.wheel_radius_right_mm])
-            speeds = rate * 2.0 * np.pi * radii / r.params.counts_per_rev
-        edge_times = None
-        if r.ticks:
-            edge_times = np.array([k.t_ms for k in r.ticks], float) / 1000.0
-        truth_xyth = None
-        if truth:
-            truth_xyth = np.concatenate(
-                [
-                    np.c_[np.asarray(b.x_mm), np.asarray(b.y_mm), np.asarray(b.theta_rad)]
-                    for b in truth
-                ]
-            )
-        phase = r.run_id.split(".")[2] if r.run_id.count(".") >= 5 else ""
-        self.recorder.log_run(
-            r.robot_id,
-            r.run_id,
-            phase=phase,
-            procedure=r.procedure,
-            direction=r.direction,
-            t_s=t_s,
-            odom_xyth=odom,
-            truth_xyth=truth_xyth,
-            sensors=sensors,
-            threshold=500.0,
-            edge_times=edge_times,
-            wheel_speeds=speeds,
-            counts=counts,
-            track=track_name,
-            status="ok" if r.status == "completed" else "aborted",
-        )
+        log_run_data(self.recorder, self.tracks, r, data)
         self.runs_logged += 1
+        if self.keep is not None and r.status == "completed":
+            self.keep(r.run_id, data.pack())
+
+    def replay(self, store: StoredRuns, campaign_id: str) -> Replayed:
+        """Draw the runs the store holds completed (a resumed campaign's earlier runs)."""
+        if not self.recorder.enabled:
+            return Replayed([], [])
+        done = replay_store(self.recorder, store, campaign_id, self.tracks)
+        self.runs_logged += len(done.logged)
+        return done
+
+    def drain(self) -> None:
+        """Draw (and keep) every run whose result has come; wait until done."""
+        with self._lock:
+            worker, self._worker = self._worker, None
+        if worker is not None:
+            self._queue.put(None)
+            worker.join()
 
     def finish(self, results: dict) -> None:
-        with self._lock:
-            pending = list(self._pending.values())
-        for timer, r in pending:
-            timer.cancel()
-            self._log_run(r)
+        """Draw every run still queued, then the results view; close the recording."""
+        self.drain()
         self.recorder.log_results(results)
+        self.recorder.close()
+
+    def close(self) -> None:
+        """Draw every run still queued and close the recording (a stopped campaign: its
+        finished runs are kept for the resume). Idempotent."""
+        self.drain()
         self.recorder.close()

@@ -192,16 +192,19 @@ def open_sinks(rec: rr.RecordingStream, spec: SinkSpec, blueprint: Any) -> OpenS
     return out
 
 
-def add_rerun_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add ``--rerun {save,serve,connect,off}`` and its options (shared by ``run-fleet`` and
-    ``odocal-sim run``)."""
+def add_rerun_arguments(
+    parser: argparse.ArgumentParser, default: str = "save"
+) -> argparse.ArgumentParser:
+    """Add ``--rerun {save,serve,connect,off}`` and its options (shared by ``run-fleet``,
+    ``report`` (default ``off``) and ``odocal-sim run``)."""
     g = parser.add_argument_group("Rerun recording")
     g.add_argument(
         "--rerun",
         choices=SINKS,
-        default="save",
-        help="save: write OUT/fleet.rrd (default); serve: web viewer on --rerun-bind (also "
-        "saves); connect: stream to a running viewer at --rerun-url (also saves); off: none",
+        default=default,
+        help=f"save: write OUT/fleet.rrd; serve: web viewer on --rerun-bind (also "
+        f"saves); connect: stream to a running viewer at --rerun-url (also saves); off: none "
+        f"(default: {default})",
     )
     g.add_argument("--rerun-path", type=Path, help="the .rrd file (default OUT/fleet.rrd)")
     g.add_argument("--rerun-url", default=DEFAULT_URL, help=f"viewer for connect ({DEFAULT_URL})")

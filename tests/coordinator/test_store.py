@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import itertools
+import sqlite3
 
 import pytest
 
-from odocal.coordinator.store import Store, StoreError
+from odocal.coordinator.store import MAX_TELEMETRY_BYTES, Store, StoreError
 from odocal.schemas.params import Provenance, datasheet
 
 
@@ -71,6 +72,31 @@ def test_events_measurements_estimates(store):
     }
     store.put_estimate("c-1", "A", "joint", {"wheel_radius_left_mm": {"value": 16.2, "se": 0.01}})
     assert store.estimates("c-1", "A")["joint"]["wheel_radius_left_mm"]["se"] == 0.01
+
+
+def test_telemetry_one_bounded_body_per_known_run(store, tmp_path):
+    _plan(store, 1)
+    rid = "c-1.A.baseline.linear.0"
+    assert store.telemetry(rid) is None
+    assert store.put_telemetry(rid, b"first attempt")
+    assert store.put_telemetry(rid, b"the attempt that completed")  # replaces
+    assert store.telemetry(rid) == b"the attempt that completed"
+    assert not store.put_telemetry("c-1.A.baseline.linear.9", b"x")  # no such run: not kept
+    assert not store.put_telemetry(rid, bytes(MAX_TELEMETRY_BYTES + 1))  # over the bound
+    assert store.telemetry(rid) == b"the attempt that completed"
+    with sqlite3.connect(tmp_path / "odocal.sqlite") as db:
+        assert db.execute("SELECT COUNT(*) FROM telemetry").fetchone() == (1,)
+
+
+def test_a_store_from_before_the_telemetry_table_gets_it(tmp_path):
+    path = tmp_path / "old.sqlite"
+    with Store(path) as s:
+        _plan(s, 1)
+    with sqlite3.connect(path) as db:
+        db.execute("DROP TABLE telemetry")
+    with Store.existing(path) as s:
+        assert s.put_telemetry("c-1.A.baseline.linear.0", b"kept")
+        assert [r.run_id for r in s.runs("c-1")] == ["c-1.A.baseline.linear.0"]
 
 
 def test_param_versions_history_and_rollback(store):

@@ -3,23 +3,7 @@
 Written before it is acted on: a run is ``planned`` before its command is sent, ``running``
 once the robot accepted it, and ``completed`` only in the same transaction that stores its
 result payload. ``run-fleet --resume`` redoes exactly the runs that are not ``completed``.
-
-Schema (version :data:`SCHEMA_VERSION`)
----------------------------------------
-``campaigns``     id, fleet, created_at (unix s), status (running|completed|failed), config (JSON)
-``robots``        campaign_id, robot_id, status (pending|baseline|calibration|applying|
-                  post|calibrated|failed), reason, nominal (JSON RobotParams), truth (JSON,
-                  simulation only)
-``runs``          run_id (text, primary key), campaign_id, robot_id, phase (baseline|calibration|
-                  post), procedure (circuit|linear|umbmark), direction (ccw|cw), ordinal (index
-                  within robot+phase+procedure), attempt, status (planned|running|completed|
-                  aborted|failed), reason, params_version, started_at, ended_at, result (the
-                  MessagePack ``RunResult`` received from the bus, validated)
-``events``        run_id, seq (arrival order), received_at, payload (MessagePack RunEvent)
-``measurements``  run_id (primary key), robot_id, x_mm, y_mm, theta_deg, source, received_at
-``estimates``     campaign_id, robot_id, estimator, created_at, body (JSON: values, se, ci, cov)
-``params``        fleet, robot_id, version, created_at, campaign_id, state (approved|in_force|
-                  superseded|rolled_back), body (JSON RobotParams with provenance)
+The tables: :mod:`odocal.coordinator.store.schema`.
 
 All writes go through short transactions; a full or read-only disk raises :class:`StoreError`
 with the SQLite reason and leaves the previous state intact (SQLite's atomic commit).
@@ -33,83 +17,19 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import closing, contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
 
+from odocal.coordinator.store.schema import SCHEMA_SQL, SCHEMA_VERSION, ParamsRow, RunRow
 from odocal.schemas.params import RobotParams, validate
 
-SCHEMA_VERSION = 1
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS campaigns (
-    id TEXT PRIMARY KEY, fleet TEXT NOT NULL, created_at REAL NOT NULL,
-    status TEXT NOT NULL, config TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS robots (
-    campaign_id TEXT NOT NULL REFERENCES campaigns(id), robot_id TEXT NOT NULL,
-    status TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '', nominal TEXT, truth TEXT,
-    PRIMARY KEY (campaign_id, robot_id));
-CREATE TABLE IF NOT EXISTS runs (
-    run_id TEXT PRIMARY KEY, campaign_id TEXT NOT NULL REFERENCES campaigns(id),
-    robot_id TEXT NOT NULL, phase TEXT NOT NULL, procedure TEXT NOT NULL,
-    direction TEXT NOT NULL, ordinal INTEGER NOT NULL, attempt INTEGER NOT NULL DEFAULT 0,
-    status TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '', params_version INTEGER,
-    started_at REAL, ended_at REAL, result BLOB);
-CREATE INDEX IF NOT EXISTS runs_by_robot ON runs (campaign_id, robot_id, phase);
-CREATE TABLE IF NOT EXISTS events (
-    run_id TEXT NOT NULL, seq INTEGER NOT NULL, received_at REAL NOT NULL,
-    payload BLOB NOT NULL, PRIMARY KEY (run_id, seq));
-CREATE TABLE IF NOT EXISTS measurements (
-    run_id TEXT PRIMARY KEY, robot_id TEXT NOT NULL, x_mm REAL NOT NULL, y_mm REAL NOT NULL,
-    theta_deg REAL NOT NULL, source TEXT NOT NULL, received_at REAL NOT NULL);
-CREATE TABLE IF NOT EXISTS estimates (
-    campaign_id TEXT NOT NULL, robot_id TEXT NOT NULL, estimator TEXT NOT NULL,
-    created_at REAL NOT NULL, body TEXT NOT NULL,
-    PRIMARY KEY (campaign_id, robot_id, estimator));
-CREATE TABLE IF NOT EXISTS params (
-    fleet TEXT NOT NULL, robot_id TEXT NOT NULL, version INTEGER NOT NULL,
-    created_at REAL NOT NULL, campaign_id TEXT NOT NULL DEFAULT '', state TEXT NOT NULL,
-    body TEXT NOT NULL, PRIMARY KEY (fleet, robot_id, version));
-"""
+#: The largest telemetry body :meth:`Store.put_telemetry` keeps for one run.
+MAX_TELEMETRY_BYTES = 4 << 20
 
 
 class StoreError(RuntimeError):
     """The store could not be written or read (disk full, read-only, corrupt, wrong schema)."""
-
-
-@dataclass(frozen=True)
-class RunRow:
-    """One run as stored."""
-
-    run_id: str
-    campaign_id: str
-    robot_id: str
-    phase: str
-    procedure: str
-    direction: str
-    ordinal: int
-    attempt: int
-    status: str
-    reason: str
-    params_version: int | None
-    started_at: float | None
-    ended_at: float | None
-    result: bytes | None
-
-
-@dataclass(frozen=True)
-class ParamsRow:
-    """One stored parameter version."""
-
-    fleet: str
-    robot_id: str
-    version: int
-    created_at: float
-    campaign_id: str
-    state: str
-    params: RobotParams
 
 
 def _params_json(p: RobotParams) -> str:
@@ -140,7 +60,7 @@ class Store:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.execute("PRAGMA foreign_keys=ON")
-            self._db.executescript(_SCHEMA)
+            self._db.executescript(SCHEMA_SQL)
             row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
             if row is None:
                 self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
@@ -370,6 +290,27 @@ class Store:
                 "SELECT payload FROM events WHERE run_id=? ORDER BY seq", (run_id,)
             )
         ]
+
+    # --- telemetry: what the recording is rebuilt from ----------------------------------------
+    def put_telemetry(self, run_id: str, body: bytes) -> bool:
+        """Keep a run's packed telemetry, replacing an earlier attempt's. Nothing is written
+        (``False``) for a run the store does not know or a body over
+        :data:`MAX_TELEMETRY_BYTES`: at most one bounded body per planned run."""
+        if len(body) > MAX_TELEMETRY_BYTES:
+            return False
+        with self._tx() as db:
+            if db.execute("SELECT 1 FROM runs WHERE run_id=?", (run_id,)).fetchone() is None:
+                return False
+            db.execute(
+                "INSERT OR REPLACE INTO telemetry VALUES (?, ?, ?)",
+                (run_id, self._clock(), bytes(body)),
+            )
+        return True
+
+    def telemetry(self, run_id: str) -> bytes | None:
+        """The run's packed telemetry (:meth:`put_telemetry`), if any."""
+        rows = self._query("SELECT body FROM telemetry WHERE run_id=?", (run_id,))
+        return rows[0][0] if rows else None
 
     # --- measurements ----------------------------------------------------------------------
     def add_measurement(
