@@ -403,7 +403,7 @@ CATEGORIES: list[tuple[str, re.Pattern]] = [
             "bus client + codec",
             r"agent/(busclient|zsession)\.py|schemas/(bus|bus_messages|keys)\.py|zenoh",
         ),
-        ("store", r"coordinator/store\.py|sqlite3"),
+        ("store", r"coordinator/store/|sqlite3"),
         ("rerun logging", r"coordinator/recording/|rerun_sdk|/rerun/"),
         (
             "statistics (results.json)",
