@@ -13,11 +13,12 @@ Every column is an integer in the wire's fixed point — ms, counts, µm and µr
 odometry is exact: the agent's ``x_mm`` is ``x_um / 1000``; ground truth is rounded to 1 µm /
 1 µrad), sensor readings 0–1000 — stored as little-endian int64 **differences** from the
 previous sample (small numbers), as byte planes (every value's lowest byte, then every second
-byte, ...: runs of zeros), compressed with zlib (level 6), behind the 4-byte magic
-:data:`MAGIC` and a MessagePack header. A simulated run takes about 12 bytes per telemetry
-sample (docs/faults.md). Bounded: at most :data:`MAX_SAMPLES` samples of each kind are kept
-(every k-th sample of a longer run, ``stride`` k), so a body is at most ≈ 3.6 MB before
-compression and always under the store's ``MAX_TELEMETRY_BYTES``.
+byte, ...: runs of zeros), compressed with zlib (level 3: as small as level 6 on these data,
+and faster: ≈ 0.5 ms for a 300-sample run), behind the 4-byte magic :data:`MAGIC` and a
+MessagePack header. A simulated run with its 20 Hz ground truth takes 26–28 bytes per
+telemetry sample (docs/faults.md). Bounded: at most :data:`MAX_SAMPLES` samples of each kind
+are kept (every k-th sample of a longer run, ``stride`` k), so a body is at most ≈ 3.6 MB
+before compression and always under the store's ``MAX_TELEMETRY_BYTES``.
 """
 
 from __future__ import annotations
@@ -142,7 +143,7 @@ class RunData:
             truth_stride=self.truth_stride, truth_track=self.truth_track,
         )  # fmt: skip
         head = msgspec.msgpack.encode(header)
-        return MAGIC + zlib.compress(len(head).to_bytes(4, "little") + head + columns, 6)
+        return MAGIC + zlib.compress(len(head).to_bytes(4, "little") + head + columns, 3)
 
 
 def unpack(body: bytes) -> RunData:
