@@ -20,6 +20,7 @@ from pathlib import Path
 
 from odocal.agent import zsession
 from odocal.coordinator.campaign.hands_off import HandsOffWalk
+from odocal.coordinator.campaign.measure_ack import MeasurementDesk
 from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
 from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped, Progress
@@ -286,7 +287,12 @@ def _run_fleet(args) -> int:
         if config.hands_off:
             HandsOffWalk(runner).install()
         signals.stop = runner.abort
-        viz = CampaignRerun(recorder_from_args(args, cid, out_dir, robots=robots))
+        stack.callback(MeasurementDesk(store, fb, cid).close)  # after the runner: it reads back
+        recorder = recorder_from_args(args, cid, out_dir, robots=robots)
+        viz = CampaignRerun(recorder, keep=store.put_telemetry)  # samples kept for a resume
+        stack.callback(viz.close)  # before the store closes: a stop keeps what has finished
+        if args.resume:
+            viz.replay(store, cid)  # the runs done before: the new fleet.rrd holds every run
         viz.attach(fb)
         if rp is not None:
             stack.enter_context(rp)
