@@ -114,7 +114,7 @@ def test_runner_waits_for_an_unplugged_robot_to_be_plugged_back(tmp_path) -> Non
             bench.agent.link.connected.wait(0.01)
         threading.Timer(1.0, host.replug, ("A",)).start()  # the cable back in 1 s
         spec, slot = bench.linear_run("A")
-        bench.runner._do_run(spec, slot)
+        bench.runner.do_run(spec, slot)
         assert bench.store.run(spec.run_id).status == "completed"
     finally:
         bench.close()
@@ -130,7 +130,7 @@ def test_runner_does_not_spend_its_attempts_at_once_on_an_unreachable_agent(tmp_
         spec, slot = bench.linear_run("Z")
         t = time.monotonic()
         with pytest.raises(RobotFailed):
-            bench.runner._do_run(spec, slot)
+            bench.runner.do_run(spec, slot)
         assert time.monotonic() - t >= 1.5  # it waited for Z to answer (reconnect_timeout_s)
     finally:
         token.undeclare()
@@ -158,7 +158,7 @@ def test_runner_finding_the_robot_busy_stops_it_and_retries_without_spending_an_
         other = bus.RunCmd(run_id="someone-else.A.umbmark", procedure="umbmark", laps=10)
         assert bench.fb.run("A", other).status == "accepted"  # a ~7-minute run (simulated)
         spec, slot = bench.linear_run("A")
-        bench.runner._do_run(spec, slot)
+        bench.runner.do_run(spec, slot)
         row = bench.store.run(spec.run_id)
         assert row.status == "completed" and row.attempt == 2  # the refused one and the retry
     finally:

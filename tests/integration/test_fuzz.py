@@ -421,14 +421,14 @@ def test_coordinator_refuses_an_out_of_bounds_estimate_before_publishing(
     published: list = []
     node.client.subscribe_params(published.append)
     with pytest.raises(RobotFailed, match=f"estimate refused.*{field}"):
-        node.runner._apply("A", _estimates(values))
+        node.runner.apply("A", _estimates(values))
     assert node.store.params_history("fuzz", "A") == before_store  # nothing approved
     assert published == []  # nothing published
     assert node.stored() == before_robot  # nothing written
 
 
 def test_coordinator_publishes_a_valid_estimate_and_the_robot_reads_it_back(node: Node) -> None:
-    approved = node.runner._apply(
+    approved = node.runner.apply(
         "A", _estimates(dict(zip(FIELDS, (16.1, 16.25, 42.8), strict=True)))
     )
     assert approved.dimensions() == (16.1, 16.25, 42.8)

@@ -152,7 +152,8 @@ def test_a_move_from_the_end_of_a_cw_circuit_to_s_serves_the_pose_target() -> No
         assert [m.fix for m in msgs if isinstance(m, sp.Crossing)] == [0] * 15 + [1] * 15
         np.testing.assert_allclose(_truth(fleet, i, 30 + i, sp.Event, sp.EventKind.RUN_START),
                                    _truth(fleet, i, 20 + i, sp.Result), atol=0.5)  # fmt: skip
-    assert sorted(m.run_id for m in fleet.measurements if m.truth) == [30, 31, 32]
+    assert sorted(m.run_id for m in fleet.measurements if m.truth and not m.rest) == [30, 31, 32]
+    assert sorted(m.run_id for m in fleet.measurements if m.rest) == [30, 31, 32]
 
 
 def test_hands_off_places_a_robot_only_for_a_button_run() -> None:
@@ -335,12 +336,18 @@ def test_the_truth_of_a_hands_off_umbmark_target_is_its_classic_error() -> None:
     assert search is not None
     msgs = sp.FrameDecoder().feed(fleet.read(0))
     assert _result(msgs).status == sp.RunStatus.OK
-    (truth,) = [m for m in fleet.measurements if m.truth]
+    (truth,) = [m for m in fleet.measurements if m.truth and not m.rest]
     start = _truth(fleet, 0, 3, sp.Event, sp.EventKind.RUN_START)
     x, y, th = classic_error(start, search)
     assert (truth.run_id, truth.robot_id, truth.source) == (3, fleet.robot_id(0), "simulator")
     assert (truth.x_mm, truth.y_mm, truth.theta_deg) == pytest.approx((x, y, th), abs=1e-9)
     assert -180 < truth.theta_deg <= 180 and 0 < math.hypot(x, y) < 200
+    # and where it came to rest, in the run frame (the target frame: origin S, x to the target)
+    (rest,) = [m for m in fleet.measurements if m.rest]
+    at_rest = classic_error(fleet.tracks[STATION].umbmark_start(), fleet.physics.pose()[0])
+    # (at the Result; the wheels creep a few µm more before the fleet is idle)
+    assert (rest.x_mm, rest.y_mm, rest.theta_deg) == pytest.approx(at_rest, abs=0.01)
+    assert 400 < rest.x_mm < 480  # its sensors (38 mm ahead) past the last line's edge, 470.5
     # without hands-off mode there is no truth report
     plain = _fleet("seed = 9\ngenerate = 1\n", hands_off=False)
     _send_all(plain, lambda i: _run(3, sp.Procedure.UMBMARK_TARGET))

@@ -99,12 +99,16 @@ def test_report_shows_effort_and_the_pose_fix(tmp_path):
                                         "why": "r9: aborted: target_not_found"}]}  # fmt: skip
     a["robot_time_s"] = 1834.4
     a["phases"]["baseline"]["umbmark"].update(
-        source="line_target", pose_fix_error_mm=0.61, pose_fix_error_deg=0.083
+        source="line_target",
+        pose_fix_error_mm=0.61,
+        pose_fix_error_deg=0.083,
+        epsilon_error_mm=1.52,
+        epsilon_error_deg=0.41,
     )
     x["operator_actions"] = {"placements": 50, "measurements": 20, "confirmations": 0, "total": 70}
     x["phases"]["baseline"]["umbmark"]["not_measured"] = {"reason": "not measurable hands-off: …"}
     text = write_report(results, tmp_path).read_text()
-    assert "| A | 2 | 0 | 0 | 2 | 1834 | line_target | 0.61 / 0.083 | – | – |" in text
+    assert "| A | 2 | 0 | 0 | 2 | 1834 | line_target | 0.61 / 0.08 · 1.52 / 0.41 | – | – |" in text
     assert "| X | 50 | 20 | 0 | 70 |" in text
     assert "- X, baseline: not measurable hands-off: …" in text
     assert "- A: asked for r9 (r9: aborted: target_not_found)" in text
