@@ -18,11 +18,12 @@ from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.recording.sinks import add_rerun_arguments
 from odocal.coordinator.results.export import (
     DEFAULT_CONTROLLER,
-    EXTENSIONS,
     FORMATS,
     check_controller,
     export,
     export_all,
+    stored_params,
+    write_files,
 )
 from odocal.coordinator.store import Store, StoreError
 
@@ -58,7 +59,6 @@ def _run_fleet_parser(sub) -> None:
         "(baseline linear + UMBmark, calibration circuit, estimate, apply, post-calibration), "
         "persist everything, write results.json and report.md.",
     )
-    d = CampaignConfig()
     g = p.add_argument_group("robots")
     g.add_argument("--fleet", default="default", help="fleet name (default: %(default)s)")
     g.add_argument("--expect", type=int, help="wait for N robots (and calibrate at most N)")
@@ -79,24 +79,29 @@ def _run_fleet_parser(sub) -> None:
         "(seed-fleet, default, large: odocal-sim scenarios lists them) or N default robots",
     )
     g.add_argument("--resume", metavar="CAMPAIGN", help="continue a campaign from the store")
-    c = p.add_argument_group("campaign (defaults: the seed's)")
-    c.add_argument(
-        "--linear-runs", type=int, default=d.linear_runs, help="linear (strip) runs per phase"
-    )
+    _campaign_options(p.add_argument_group("campaign (defaults: the seed's)"))
+    o = p.add_argument_group("output")
+    _out_dir_arg(o, "output directory (default: %(default)s)", DEFAULT_OUT)
+    o.add_argument("--store", metavar="FILE", help="campaign store (default: DIR/odocal.sqlite)")
+    o.add_argument("--quiet", action="store_true", help="no progress display")
+    add_rerun_arguments(p)
+    zsession.add_zenoh_arguments(p, default_connect=(), default_listen=(zsession.DEFAULT_ENDPOINT,))
+
+
+def _campaign_options(c) -> None:
+    """``run-fleet``'s campaign options (defaults: :class:`CampaignConfig`'s)."""
+    d = CampaignConfig()
+    c.add_argument("--linear-runs", type=int, default=d.linear_runs, help="strip runs per phase")
     c.add_argument(
         "--umbmark-runs", type=int, default=d.umbmark_runs_per_direction, help="per direction"
     )
-    c.add_argument(
-        "--umbmark-laps", type=int, default=d.umbmark_laps, help="laps of the square per run"
-    )
+    c.add_argument("--umbmark-laps", type=int, default=d.umbmark_laps, help="laps per run")
     c.add_argument(
         "--circuit-runs", type=int, default=d.circuit_runs_per_direction, help="per direction"
     )
     c.add_argument("--speed", type=int, default=d.speed_mm_s, help="mm/s")
     c.add_argument("--telemetry-ms", type=int, default=d.telemetry_period_ms, help="0 = off")
-    c.add_argument(
-        "--max-attempts", type=int, default=d.max_attempts, help="attempts per run before giving up"
-    )
+    c.add_argument("--max-attempts", type=int, default=d.max_attempts, help="tries per run")
     c.add_argument("--run-timeout", type=float, default=d.run_timeout_s, help="seconds")
     c.add_argument(
         "--estimator",
@@ -108,6 +113,20 @@ def _run_fleet_parser(sub) -> None:
         "--tracks", help="physical tracks, e.g. circuit=2,square=1,strip=1 (default: unlimited)"
     )
     c.add_argument("--no-post", action="store_true", help="skip the post-calibration tests")
+    c.add_argument(
+        "--hands-off",
+        action="store_true",
+        help="one placement per robot on a printed station (--tracks station=N): the robot "
+        "chains every run itself and measures its UMBmarks on the pose target; a person is "
+        "asked again only for a run the robot cannot start itself (line or target lost)",
+    )
+    c.add_argument(
+        "--station-approach",
+        type=int,
+        default=d.station_approach_mm,
+        help="hands-off: the printed station's T0 to S, mm (as `tracks --approach`; "
+        "default %(default)s)",
+    )
     c.add_argument(
         "--track-scale",
         type=float,
@@ -136,14 +155,29 @@ def _run_fleet_parser(sub) -> None:
         help="ask nobody: robots are placed by a rig or simulator and measurements arrive on "
         "the bus (implied by --sim)",
     )
-    o = p.add_argument_group("output")
-    _out_dir_arg(o, "output directory (default: %(default)s)", DEFAULT_OUT)
-    o.add_argument(
-        "--store", metavar="FILE", help="the campaign store (default: DIR/odocal.sqlite)"
+
+
+def _measure_parser(sub) -> None:
+    p = sub.add_parser(
+        "measure",
+        help="publish a UMBmark end-pose measurement on the bus and wait for the coordinator",
+        description="Exit status: 0 stored, 2 refused here (bounds, run id), 3 refused by the "
+        "coordinator (the reason is printed), 4 no answer within --timeout.",
     )
-    o.add_argument("--quiet", action="store_true", help="no progress display")
-    add_rerun_arguments(p)
-    zsession.add_zenoh_arguments(p, default_connect=(), default_listen=(zsession.DEFAULT_ENDPOINT,))
+    p.add_argument("robot", nargs="?", help="robot id")
+    p.add_argument("run_id", nargs="?", help="the UMBmark run's id, as the coordinator prints it")
+    p.add_argument("--x", type=float, help="mm along the start heading")
+    p.add_argument("--y", type=float, help="mm to the left of the start heading")
+    p.add_argument("--theta", type=float, help="degrees, CCW positive")
+    p.add_argument("--file", help="a measurements file (CSV or JSON) instead")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        help="seconds to wait for each acknowledgement (default %(default)s; 0: do not wait)",
+    )
+    _fleet_arg(p)
+    zsession.add_zenoh_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -159,10 +193,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("status", help="campaigns and robots in the store")
     _store_arg(p)
 
-    p = sub.add_parser("report", help="regenerate a campaign's results.json and report.md")
+    p = sub.add_parser(
+        "report",
+        help="regenerate a campaign's results.json and report.md (and, with --rerun save, its "
+        "fleet.rrd from the store: every completed run)",
+    )
     p.add_argument("campaign", help="campaign id, as status lists them")
     _out_dir_arg(p, "output directory (default: beside the store, CAMPAIGN/)")
     _store_arg(p)
+    add_rerun_arguments(p, default="off")
 
     p = sub.add_parser("params", help="show, history, rollback or export robot parameters")
     psub = p.add_subparsers(dest="params_cmd", metavar="ACTION", required=True)
@@ -179,15 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
             zsession.add_zenoh_arguments(q)
     _params_export_parser(psub)
 
-    p = sub.add_parser("measure", help="publish a UMBmark end-pose measurement on the bus")
-    p.add_argument("robot", nargs="?", help="robot id")
-    p.add_argument("run_id", nargs="?", help="the UMBmark run's id, as the coordinator prints it")
-    p.add_argument("--x", type=float, help="mm along the start heading")
-    p.add_argument("--y", type=float, help="mm to the left of the start heading")
-    p.add_argument("--theta", type=float, help="degrees, CCW positive")
-    p.add_argument("--file", help="a measurements file (CSV or JSON) instead")
-    _fleet_arg(p)
-    zsession.add_zenoh_arguments(p)
+    _measure_parser(sub)
 
     p = sub.add_parser("tracks", help="write the printable tracks as 1:1 SVG files")
     p.add_argument("legacy_out", nargs="?", metavar="DIR", help=argparse.SUPPRESS)
@@ -275,6 +306,10 @@ def cmd_report(args) -> int:
         results = campaign_results(store, camp["id"], camp["fleet"])
         write_results(results, out / "results.json")
         print(write_report(results, out))
+        if args.rerun != "off":
+            from odocal.coordinator.recording.replay import rebuild_from_args
+
+            print(rebuild_from_args(args, store, camp["id"], out, results))
     return 0
 
 
@@ -314,20 +349,9 @@ def _params_export(args, store: Store) -> int:
     controller = check_controller(args.controller or DEFAULT_CONTROLLER)
     if args.all == (args.robot is not None):
         raise ValueError("name a ROBOT or pass --all (not both)")
-    items = []
-    for rid in store.param_robots(args.fleet) if args.all else [args.robot]:
-        p = store.latest_params(args.fleet, rid)
-        if p is None:
-            raise ValueError(f"no parameters stored for {rid} in fleet {args.fleet}")
-        items.append((rid, p))
-    if not items:
-        raise ValueError(f"no parameters stored for any robot of fleet {args.fleet}")
+    items = stored_params(store, args.fleet, None if args.all else args.robot)
     if args.out:
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        for rid, p in items:
-            path = Path(args.out) / f"{rid}.{EXTENSIONS[fmt]}"
-            path.write_text(export(rid, p, fmt, controller=controller))
-            print(path)
+        print("\n".join(map(str, write_files(items, fmt, Path(args.out), controller=controller))))
         return 0
     if args.all or args.jsonl:
         text = export_all(items, fmt, controller=controller, json_lines=args.jsonl)
@@ -356,9 +380,9 @@ def _publish_params(args, robot: str, params) -> None:
 
 
 def cmd_measure(args) -> int:
+    from odocal.coordinator.campaign.measure_ack import deliver
     from odocal.coordinator.campaign.operator import MeasurementRecord, load_measurements
     from odocal.schemas import bus
-    from odocal.schemas.keys import Keys
 
     if args.file:
         records = load_measurements(args.file)
@@ -382,18 +406,17 @@ def cmd_measure(args) -> int:
             print(f"measure: {r.robot} {r.run_id}: {problem}; nothing published", file=sys.stderr)
             return 2
         messages.append(msg)
-    keys = Keys(args.fleet)
     session = zsession.open_session(zsession.config_from_args(args))
     try:
-        for msg in messages:
-            session.put(keys.measure(msg.robot_id), bus.encode(msg), encoding=bus.encoding_of(msg))
-            print(
-                f"{msg.robot_id} {msg.run_id}: x {msg.x_mm} mm, y {msg.y_mm} mm, "
-                f"theta {msg.theta_deg} deg (stored if it is that robot's open run)"
-            )
+        deliveries = deliver(session, args.fleet, messages, max(0.0, args.timeout))
     finally:
         zsession.close_session(session)
-    return 0
+    for d in deliveries:
+        if args.timeout <= 0:
+            print(f"{d.summary}: published (not waiting for an answer)")
+        else:
+            print(d.describe(), file=sys.stdout if d.exit_code == 0 else sys.stderr)
+    return 0 if args.timeout <= 0 else max(d.exit_code for d in deliveries)
 
 
 def _measurement_problem(msg, bus) -> str:
@@ -414,29 +437,11 @@ def _measurement_problem(msg, bus) -> str:
 
 
 def cmd_tracks(args) -> int:
-    from odocal.coordinator.results.track_svg import svg_size_mm, track_svg
-    from odocal.schemas.station import Station
-    from odocal.schemas.tracks import Circuit, LinearStrip, UMBmarkSquare
+    from odocal.coordinator.results.track_svg import write_track_files
 
-    out = Path(args.legacy_out or args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    circuit = Circuit(straight_mm=args.straight, arc_radius_mm=args.arc_radius)
-    try:
-        station = Station(circuit=circuit, approach_mm=args.approach, square_side_mm=args.side)
-    except ValueError as exc:
-        print(f"error: station: {exc}", file=sys.stderr)
-        return 2
-    for name, track in (
-        ("circuit", circuit),
-        ("strip", LinearStrip(length_mm=args.strip)),
-        ("square", UMBmarkSquare(side_mm=args.side)),
-        ("station", station),
-        ("target", station.target),
-    ):
-        path = out / f"{name}.svg"
-        path.write_text(track_svg(track))
-        w, h = svg_size_mm(track)
-        print(f"{path}: {w:.0f} x {h:.0f} mm; print at 100 % (the legend bar must measure 100 mm)")
+    sizes = dict(straight_mm=args.straight, arc_radius_mm=args.arc_radius, side_mm=args.side,
+                 strip_mm=args.strip, approach_mm=args.approach)  # fmt: skip
+    print("\n".join(write_track_files(Path(args.legacy_out or args.out), **sizes)))
     return 0
 
 

@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgspec
 
@@ -46,6 +48,9 @@ from odocal.schemas.params import (
     NOMINAL_WHEEL_RADIUS_MM,
     RobotParams,
 )
+
+if TYPE_CHECKING:
+    from odocal.coordinator.store import Store
 
 FORMATS = ("json", "ros2", "duckietown", "arduino")
 #: The file name extension of each format (``params export --out-dir``).
@@ -252,3 +257,30 @@ def export(robot_id: str, p: RobotParams, fmt: str, *, controller: str = DEFAULT
     if fmt == "json":
         return to_json(robot_id, p)
     return export_all([(robot_id, p)], fmt, controller=controller)
+
+
+def stored_params(store: Store, fleet: str, robot: str | None) -> list[tuple[str, RobotParams]]:
+    """``[(id, latest approved parameters)]`` of ``robot``, or of every robot of ``fleet``
+    (``robot`` None). ValueError naming what is missing."""
+    items = []
+    for rid in store.param_robots(fleet) if robot is None else [robot]:
+        p = store.latest_params(fleet, rid)
+        if p is None:
+            raise ValueError(f"no parameters stored for {rid} in fleet {fleet}")
+        items.append((rid, p))
+    if not items:
+        raise ValueError(f"no parameters stored for any robot of fleet {fleet}")
+    return items
+
+
+def write_files(
+    robots: Robots, fmt: str, out_dir: Path, *, controller: str = DEFAULT_CONTROLLER
+) -> list[Path]:
+    """One file per robot in ``out_dir`` (created): ``<id>.yaml``, ``.json`` or ``.h``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for rid, p in robots:
+        path = out_dir / f"{rid}.{EXTENSIONS[fmt]}"
+        path.write_text(export(rid, p, fmt, controller=controller))
+        paths.append(path)
+    return paths

@@ -1,4 +1,4 @@
-"""The printable tracks: a 1:1 SVG of each track (``odocal-coordinator tracks DIR``).
+"""The printable tracks: a 1:1 SVG of each track (``odocal-coordinator tracks --out-dir DIR``).
 
 Black ink (the track's :class:`~odocal.schemas.tracks.Pieces`), grey guides (its
 :meth:`marks` and the labels below), a legend with the track's dimensions and a 100 mm check
@@ -8,6 +8,7 @@ bar. Units are mm; SVG y points down the page, so every track-frame y is negated
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from xml.sax.saxutils import escape
 
 import numpy as np
@@ -218,3 +219,38 @@ def track_svg(track: Drawable, margin_mm: float = 15.0) -> str:
         + "\n".join(_drawing(track) + text)
         + "\n</svg>\n"
     )
+
+
+def write_track_files(
+    out: Path,
+    *,
+    straight_mm: float = 500.0,
+    arc_radius_mm: float = 150.0,
+    side_mm: float = 500.0,
+    strip_mm: float = 500.0,
+    approach_mm: float = 300.0,
+) -> list[str]:
+    """``circuit.svg``, ``strip.svg``, ``square.svg``, ``station.svg`` and ``target.svg`` in
+    ``out`` (created); one line per file with its printed size. ValueError (naming the station)
+    when the station cannot be laid out with these dimensions."""
+    circuit = Circuit(straight_mm=straight_mm, arc_radius_mm=arc_radius_mm)
+    try:
+        station = Station(circuit=circuit, approach_mm=approach_mm, square_side_mm=side_mm)
+    except ValueError as exc:
+        raise ValueError(f"station: {exc}") from None
+    out.mkdir(parents=True, exist_ok=True)
+    said = []
+    for name, track in (
+        ("circuit", circuit),
+        ("strip", LinearStrip(length_mm=strip_mm)),
+        ("square", UMBmarkSquare(side_mm=side_mm)),
+        ("station", station),
+        ("target", station.target),
+    ):
+        path = out / f"{name}.svg"
+        path.write_text(track_svg(track))
+        w, h = svg_size_mm(track)
+        said.append(
+            f"{path}: {w:.0f} x {h:.0f} mm; print at 100 % (the legend bar must measure 100 mm)"
+        )
+    return said

@@ -3,23 +3,7 @@
 Written before it is acted on: a run is ``planned`` before its command is sent, ``running``
 once the robot accepted it, and ``completed`` only in the same transaction that stores its
 result payload. ``run-fleet --resume`` redoes exactly the runs that are not ``completed``.
-
-Schema (version :data:`SCHEMA_VERSION`)
----------------------------------------
-``campaigns``     id, fleet, created_at (unix s), status (running|completed|failed), config (JSON)
-``robots``        campaign_id, robot_id, status (pending|baseline|calibration|applying|
-                  post|calibrated|failed), reason, nominal (JSON RobotParams), truth (JSON,
-                  simulation only)
-``runs``          run_id (text, primary key), campaign_id, robot_id, phase (baseline|calibration|
-                  post), procedure (circuit|linear|umbmark), direction (ccw|cw), ordinal (index
-                  within robot+phase+procedure), attempt, status (planned|running|completed|
-                  aborted|failed), reason, params_version, started_at, ended_at, result (the
-                  MessagePack ``RunResult`` received from the bus, validated)
-``events``        run_id, seq (arrival order), received_at, payload (MessagePack RunEvent)
-``measurements``  run_id (primary key), robot_id, x_mm, y_mm, theta_deg, source, received_at
-``estimates``     campaign_id, robot_id, estimator, created_at, body (JSON: values, se, ci, cov)
-``params``        fleet, robot_id, version, created_at, campaign_id, state (approved|in_force|
-                  superseded|rolled_back), body (JSON RobotParams with provenance)
+The tables: :mod:`odocal.coordinator.store.schema`.
 
 All writes go through short transactions; a full or read-only disk raises :class:`StoreError`
 with the SQLite reason and leaves the previous state intact (SQLite's atomic commit).
@@ -33,83 +17,19 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import closing, contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
 
+from odocal.coordinator.store.schema import SCHEMA_SQL, SCHEMA_VERSION, ParamsRow, RunRow
 from odocal.schemas.params import RobotParams, validate
 
-SCHEMA_VERSION = 1
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS campaigns (
-    id TEXT PRIMARY KEY, fleet TEXT NOT NULL, created_at REAL NOT NULL,
-    status TEXT NOT NULL, config TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS robots (
-    campaign_id TEXT NOT NULL REFERENCES campaigns(id), robot_id TEXT NOT NULL,
-    status TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '', nominal TEXT, truth TEXT,
-    PRIMARY KEY (campaign_id, robot_id));
-CREATE TABLE IF NOT EXISTS runs (
-    run_id TEXT PRIMARY KEY, campaign_id TEXT NOT NULL REFERENCES campaigns(id),
-    robot_id TEXT NOT NULL, phase TEXT NOT NULL, procedure TEXT NOT NULL,
-    direction TEXT NOT NULL, ordinal INTEGER NOT NULL, attempt INTEGER NOT NULL DEFAULT 0,
-    status TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '', params_version INTEGER,
-    started_at REAL, ended_at REAL, result BLOB);
-CREATE INDEX IF NOT EXISTS runs_by_robot ON runs (campaign_id, robot_id, phase);
-CREATE TABLE IF NOT EXISTS events (
-    run_id TEXT NOT NULL, seq INTEGER NOT NULL, received_at REAL NOT NULL,
-    payload BLOB NOT NULL, PRIMARY KEY (run_id, seq));
-CREATE TABLE IF NOT EXISTS measurements (
-    run_id TEXT PRIMARY KEY, robot_id TEXT NOT NULL, x_mm REAL NOT NULL, y_mm REAL NOT NULL,
-    theta_deg REAL NOT NULL, source TEXT NOT NULL, received_at REAL NOT NULL);
-CREATE TABLE IF NOT EXISTS estimates (
-    campaign_id TEXT NOT NULL, robot_id TEXT NOT NULL, estimator TEXT NOT NULL,
-    created_at REAL NOT NULL, body TEXT NOT NULL,
-    PRIMARY KEY (campaign_id, robot_id, estimator));
-CREATE TABLE IF NOT EXISTS params (
-    fleet TEXT NOT NULL, robot_id TEXT NOT NULL, version INTEGER NOT NULL,
-    created_at REAL NOT NULL, campaign_id TEXT NOT NULL DEFAULT '', state TEXT NOT NULL,
-    body TEXT NOT NULL, PRIMARY KEY (fleet, robot_id, version));
-"""
+#: The largest telemetry body :meth:`Store.put_telemetry` keeps for one run.
+MAX_TELEMETRY_BYTES = 4 << 20
 
 
 class StoreError(RuntimeError):
     """The store could not be written or read (disk full, read-only, corrupt, wrong schema)."""
-
-
-@dataclass(frozen=True)
-class RunRow:
-    """One run as stored."""
-
-    run_id: str
-    campaign_id: str
-    robot_id: str
-    phase: str
-    procedure: str
-    direction: str
-    ordinal: int
-    attempt: int
-    status: str
-    reason: str
-    params_version: int | None
-    started_at: float | None
-    ended_at: float | None
-    result: bytes | None
-
-
-@dataclass(frozen=True)
-class ParamsRow:
-    """One stored parameter version."""
-
-    fleet: str
-    robot_id: str
-    version: int
-    created_at: float
-    campaign_id: str
-    state: str
-    params: RobotParams
 
 
 def _params_json(p: RobotParams) -> str:
@@ -140,7 +60,7 @@ class Store:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.execute("PRAGMA foreign_keys=ON")
-            self._db.executescript(_SCHEMA)
+            self._db.executescript(SCHEMA_SQL)
             row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
             if row is None:
                 self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
@@ -217,13 +137,8 @@ class Store:
         if not rows:
             return None
         cid, fleet, created, status, config = rows[0]
-        return {
-            "id": cid,
-            "fleet": fleet,
-            "created_at": created,
-            "status": status,
-            "config": json.loads(config),
-        }
+        return {"id": cid, "fleet": fleet, "created_at": created, "status": status,
+                "config": json.loads(config)}  # fmt: skip
 
     def campaigns(self) -> list[dict]:
         ids = [r[0] for r in self._query("SELECT id FROM campaigns ORDER BY created_at, id")]
@@ -247,14 +162,11 @@ class Store:
         truth: dict | None = None,
     ) -> None:
         with self._tx() as db:
+            nom = _params_json(nominal) if nominal else None
+            tru = json.dumps(truth) if truth is not None else None
             db.execute(
                 "INSERT OR IGNORE INTO robots VALUES (?, ?, 'pending', '', ?, ?)",
-                (
-                    campaign_id,
-                    robot_id,
-                    _params_json(nominal) if nominal else None,
-                    json.dumps(truth) if truth is not None else None,
-                ),
+                (campaign_id, robot_id, nom, tru),
             )
 
     def set_robot_status(
@@ -273,15 +185,11 @@ class Store:
             (campaign_id,),
         )
         return [
-            {
-                "robot_id": r[0],
-                "status": r[1],
-                "reason": r[2],
-                "nominal": validate(json.loads(r[3])) if r[3] else None,
-                "truth": json.loads(r[4]) if r[4] else None,
-            }
+            {"robot_id": r[0], "status": r[1], "reason": r[2],
+             "nominal": validate(json.loads(r[3])) if r[3] else None,
+             "truth": json.loads(r[4]) if r[4] else None}
             for r in rows
-        ]
+        ]  # fmt: skip
 
     # --- runs ------------------------------------------------------------------------------
     def plan_run(
@@ -328,13 +236,17 @@ class Store:
             )
             return cur.rowcount == 1
 
-    def abort_run(self, run_id: str, reason: str, *, final: bool = False) -> None:
-        """Mark a run aborted (to be retried) or, with ``final``, failed for good."""
+    def abort_run(
+        self, run_id: str, reason: str, *, final: bool = False, skipped: bool = False
+    ) -> None:
+        """Mark a run aborted (to be retried), with ``final`` failed for good, with ``skipped``
+        skipped (not needed or not possible: the reason says which)."""
+        status = "skipped" if skipped else "failed" if final else "aborted"
         with self._tx() as db:
             db.execute(
                 "UPDATE runs SET status=?, ended_at=?, reason=? WHERE run_id=? "
                 "AND status!='completed'",
-                ("failed" if final else "aborted", self._clock(), reason, run_id),
+                (status, self._clock(), reason, run_id),
             )
 
     def run(self, run_id: str) -> RunRow | None:
@@ -364,12 +276,29 @@ class Store:
             )
 
     def events(self, run_id: str) -> list[bytes]:
-        return [
-            r[0]
-            for r in self._query(
-                "SELECT payload FROM events WHERE run_id=? ORDER BY seq", (run_id,)
+        rows = self._query("SELECT payload FROM events WHERE run_id=? ORDER BY seq", (run_id,))
+        return [r[0] for r in rows]
+
+    # --- telemetry: what the recording is rebuilt from ----------------------------------------
+    def put_telemetry(self, run_id: str, body: bytes) -> bool:
+        """Keep a run's packed telemetry, replacing an earlier attempt's. Nothing is written
+        (``False``) for a run the store does not know or a body over
+        :data:`MAX_TELEMETRY_BYTES`: at most one bounded body per planned run."""
+        if len(body) > MAX_TELEMETRY_BYTES:
+            return False
+        with self._tx() as db:
+            if db.execute("SELECT 1 FROM runs WHERE run_id=?", (run_id,)).fetchone() is None:
+                return False
+            db.execute(
+                "INSERT OR REPLACE INTO telemetry VALUES (?, ?, ?)",
+                (run_id, self._clock(), bytes(body)),
             )
-        ]
+        return True
+
+    def telemetry(self, run_id: str) -> bytes | None:
+        """The run's packed telemetry (:meth:`put_telemetry`), if any."""
+        rows = self._query("SELECT body FROM telemetry WHERE run_id=?", (run_id,))
+        return rows[0][0] if rows else None
 
     # --- measurements ----------------------------------------------------------------------
     def add_measurement(
@@ -383,13 +312,23 @@ class Store:
             )
 
     def measurement(self, run_id: str) -> dict | None:
-        rows = self._query(
-            "SELECT x_mm, y_mm, theta_deg, source FROM measurements WHERE run_id=?", (run_id,)
-        )
-        if not rows:
-            return None
-        x, y, th, src = rows[0]
-        return {"x_mm": x, "y_mm": y, "theta_deg": th, "source": src}
+        keys = ("x_mm", "y_mm", "theta_deg", "source")
+        rows = self._query(f"SELECT {', '.join(keys)} FROM measurements WHERE run_id=?", (run_id,))
+        return dict(zip(keys, rows[0], strict=True)) if rows else None
+
+    # --- notes -----------------------------------------------------------------------------
+    def put_note(self, campaign_id: str, robot_id: str, key: str, body: dict) -> None:
+        """Store (or replace) one of a robot's notes (see the schema above)."""
+        with self._tx() as db:
+            db.execute(
+                "INSERT OR REPLACE INTO notes VALUES (?, ?, ?, ?)",
+                (campaign_id, robot_id, key, json.dumps(body, sort_keys=True)),
+            )
+
+    def notes(self, campaign_id: str, robot_id: str) -> dict[str, dict]:
+        """A robot's notes by key."""
+        sql = "SELECT key, body FROM notes WHERE campaign_id=? AND robot_id=?"
+        return {k: json.loads(b) for k, b in self._query(sql, (campaign_id, robot_id))}
 
     # --- estimates -------------------------------------------------------------------------
     def put_estimate(self, campaign_id: str, robot_id: str, estimator: str, body: dict) -> None:
@@ -400,11 +339,8 @@ class Store:
             )
 
     def estimates(self, campaign_id: str, robot_id: str) -> dict[str, dict]:
-        rows = self._query(
-            "SELECT estimator, body FROM estimates WHERE campaign_id=? AND robot_id=?",
-            (campaign_id, robot_id),
-        )
-        return {name: json.loads(body) for name, body in rows}
+        sql = "SELECT estimator, body FROM estimates WHERE campaign_id=? AND robot_id=?"
+        return {name: json.loads(body) for name, body in self._query(sql, (campaign_id, robot_id))}
 
     # --- parameter versions ----------------------------------------------------------------
     def approve_params(
@@ -464,12 +400,8 @@ class Store:
         return [ParamsRow(*r[:6], validate(json.loads(r[6]))) for r in rows]
 
     def param_robots(self, fleet: str) -> list[str]:
-        return [
-            r[0]
-            for r in self._query(
-                "SELECT DISTINCT robot_id FROM params WHERE fleet=? ORDER BY robot_id", (fleet,)
-            )
-        ]
+        sql = "SELECT DISTINCT robot_id FROM params WHERE fleet=? ORDER BY robot_id"
+        return [r[0] for r in self._query(sql, (fleet,))]
 
     def rollback_params(self, fleet: str, robot_id: str) -> RobotParams:
         """Re-approve the version before the newest as a new version (provenance ``rollback``).
