@@ -238,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export", help="export a campaign's runs as CSV or JSON")
     p.add_argument("campaign", help="campaign id, as status lists them")
-    p.add_argument("--format", choices=["csv", "json"], default="csv", help="(default: csv)")
+    p.add_argument("--format", choices=["csv", "json"], default="csv", help="(default csv)")
     p.add_argument("--output", "-o", metavar="FILE", help="file (default: stdout)")
     _store_arg(p)
     return parser
@@ -254,7 +254,7 @@ def _params_export_parser(psub) -> None:
     )
     q.add_argument("robot", nargs="?", help="robot id (or --all)")
     q.add_argument("--all", action="store_true", help="every robot of the fleet")
-    q.add_argument("--format", choices=FORMATS, default="json", help="(default: json)")
+    q.add_argument("--format", choices=FORMATS, default="json", help="file format (default json)")
     q.add_argument("--jsonl", action="store_true", help="json: one robot per line (JSON Lines)")
     q.add_argument(
         "--controller",
