@@ -114,6 +114,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "demo":
         from odocal.simswarm.demo import run_demo
 
+        if args.robot not in scenario.robot_ids():
+            ids = ", ".join(scenario.robot_ids()[:8])
+            print(f"odocal-sim demo: no robot {args.robot!r} in {path} ({ids})", file=sys.stderr)
+            return 2
+
         run_demo(args.scenario, args.robot, args.runs)
         return 0
     if args.command == "pty":

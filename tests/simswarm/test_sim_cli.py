@@ -25,6 +25,7 @@ def test_scenarios_lists_the_packaged_ones_and_names_their_files(capsys) -> None
         (["pty", "--scenario", "no-such-name"], "unknown scenario 'no-such-name'"),
         (["demo", "--scenario", "missing.toml"], "scenario file 'missing.toml' not found"),
         (["pty"], "give --scenario NAME|FILE"),
+        (["demo", "--scenario", "default"], "no robot 'A'"),
     ],
 )
 def test_what_the_simulator_cannot_run_is_a_one_line_refusal(tmp_path, capsys, argv, says):
