@@ -115,7 +115,7 @@ def test_bad_options_are_one_line_errors_and_version_is_the_packages() -> None:
 def test_a_missing_robot_is_said_at_the_default_level_at_once(tmp_path) -> None:
     """``odocal-agent --port /dev/ttyACM…`` with nothing plugged in says so, unasked."""
     missing = str(tmp_path / "ttyACM0")
-    cmd = [sys.executable, "-m", "odocal.agent.cli", "--port", missing, "--log-level", "INFO",
+    cmd = [sys.executable, "-m", "odocal.agent.cli", "--port", missing,
            "--listen", "tcp/127.0.0.1:0"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: queue.Queue[str] = queue.Queue()
