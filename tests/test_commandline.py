@@ -97,6 +97,9 @@ def test_version_and_a_bad_level_is_a_one_line_error(prog: str, capsys) -> None:
 
 
 def test_python_warnings_become_log_records(caplog) -> None:
+    # a CLI run in this process before may have left logging's capture on with another
+    # showwarning in place (pytest restores it per test): start from capture off
+    logging.captureWarnings(False)
     commandline.configure_logging("warning")
     try:
         with caplog.at_level("WARNING", logger="py.warnings"):
