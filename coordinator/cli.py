@@ -1,54 +1,27 @@
 """``odocal-coordinator``: fleet campaigns (discovery, scheduling, estimation, parameters).
 
-Subcommands: ``run-fleet`` (a campaign, on the bus or ``--sim``), ``status``, ``report``,
-``params show|history|rollback|export``, ``measure``, ``export``.
+Subcommands: ``run-fleet`` (a campaign, on the bus or ``--sim``: its options are here), and
+from :mod:`odocal.coordinator.commands` ``status``, ``report``, ``params
+show|history|rollback|export``, ``measure``, ``tracks``, ``export``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import zenoh
 
 from odocal import commandline
 from odocal.agent import zsession
 from odocal.coordinator.campaign.plan import CampaignConfig
+from odocal.coordinator.commands import measure, outputs, params
+from odocal.coordinator.commands.common import DEFAULT_OUT, out_dir_arg
 from odocal.coordinator.recording.sinks import add_rerun_arguments
-from odocal.coordinator.results.export import (
-    DEFAULT_CONTROLLER,
-    FORMATS,
-    check_controller,
-    export,
-    export_all,
-    stored_params,
-    write_files,
-)
-from odocal.coordinator.store import Store, StoreError
+from odocal.coordinator.store import StoreError
 
-DEFAULT_OUT = "odocal-out"
 #: The most robots a campaign adopts by default: the simulated 1,000-robot campaign runs here.
 MAX_ROBOTS = 1000
-
-
-def _store_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--store",
-        metavar="FILE",
-        default=str(Path(DEFAULT_OUT) / "odocal.sqlite"),
-        help="the campaign store (default: %(default)s)",
-    )
-
-
-def _out_dir_arg(p, help: str, default: str | None = None) -> None:
-    """``--out-dir DIR`` (dest ``out``); ``--out``, its old spelling, still works, unlisted."""
-    p.add_argument("--out-dir", dest="out", metavar="DIR", default=default, help=help)
-    p.add_argument("--out", dest="out", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
-
-
-def _fleet_arg(p) -> None:
-    p.add_argument("--fleet", default="default", help="fleet name (default: %(default)s)")
 
 
 def _run_fleet_parser(sub) -> None:
@@ -81,7 +54,7 @@ def _run_fleet_parser(sub) -> None:
     g.add_argument("--resume", metavar="CAMPAIGN", help="continue a campaign from the store")
     _campaign_options(p.add_argument_group("campaign (defaults: the seed's)"))
     o = p.add_argument_group("output")
-    _out_dir_arg(o, "output directory (default: %(default)s)", DEFAULT_OUT)
+    out_dir_arg(o, "output directory (default: %(default)s)", DEFAULT_OUT)
     o.add_argument("--store", metavar="FILE", help="campaign store (default: DIR/odocal.sqlite)")
     o.add_argument("--quiet", action="store_true", help="no progress display")
     add_rerun_arguments(p)
@@ -157,29 +130,6 @@ def _campaign_options(c) -> None:
     )
 
 
-def _measure_parser(sub) -> None:
-    p = sub.add_parser(
-        "measure",
-        help="publish a UMBmark end-pose measurement on the bus and wait for the coordinator",
-        description="Exit status: 0 stored, 2 refused here (bounds, run id), 3 refused by the "
-        "coordinator (the reason is printed), 4 no answer within --timeout.",
-    )
-    p.add_argument("robot", nargs="?", help="robot id")
-    p.add_argument("run_id", nargs="?", help="the UMBmark run's id, as the coordinator prints it")
-    p.add_argument("--x", type=float, help="mm along the start heading")
-    p.add_argument("--y", type=float, help="mm to the left of the start heading")
-    p.add_argument("--theta", type=float, help="degrees, CCW positive")
-    p.add_argument("--file", help="a measurements file (CSV or JSON) instead")
-    p.add_argument(
-        "--timeout",
-        type=float,
-        default=10.0,
-        help="seconds to wait for each acknowledgement (default %(default)s; 0: do not wait)",
-    )
-    _fleet_arg(p)
-    zsession.add_zenoh_arguments(p)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = commandline.command_parser(
         "odocal-coordinator",
@@ -190,275 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="cmd", metavar="COMMAND")
     _run_fleet_parser(sub)
 
-    p = sub.add_parser("status", help="campaigns and robots in the store")
-    _store_arg(p)
-
-    p = sub.add_parser(
-        "report",
-        help="regenerate a campaign's results.json and report.md (and, with --rerun save, its "
-        "fleet.rrd from the store: every completed run)",
-    )
-    p.add_argument("campaign", help="campaign id, as status lists them")
-    _out_dir_arg(p, "output directory (default: beside the store, CAMPAIGN/)")
-    _store_arg(p)
-    add_rerun_arguments(p, default="off")
-
-    p = sub.add_parser("params", help="show, history, rollback or export robot parameters")
-    psub = p.add_subparsers(dest="params_cmd", metavar="ACTION", required=True)
-    for name, text in (
-        ("show", "the latest approved parameters"),
-        ("history", "every version with provenance"),
-        ("rollback", "re-approve the previous version and publish it"),
-    ):
-        q = psub.add_parser(name, help=text)
-        q.add_argument("robot", help="robot id")
-        _fleet_arg(q)
-        _store_arg(q)
-        if name == "rollback":
-            zsession.add_zenoh_arguments(q)
-    _params_export_parser(psub)
-
-    _measure_parser(sub)
-
-    p = sub.add_parser("tracks", help="write the printable tracks as 1:1 SVG files")
-    p.add_argument("legacy_out", nargs="?", metavar="DIR", help=argparse.SUPPRESS)
-    _out_dir_arg(
-        p,
-        "directory for circuit.svg, strip.svg, square.svg, station.svg, target.svg "
-        "(default: %(default)s)",
-        str(Path(DEFAULT_OUT) / "tracks"),
-    )
-    p.add_argument("--arc-radius", type=float, default=150.0, help="circuit arc radius, mm")
-    p.add_argument("--straight", type=float, default=500.0, help="circuit straight, mm")
-    p.add_argument("--side", type=float, default=500.0, help="UMBmark square side, mm")
-    p.add_argument("--strip", type=float, default=500.0, help="linear strip tick spacing, mm")
-    p.add_argument(
-        "--approach", type=float, default=300.0, help="station: T0 to the UMBmark start S, mm"
-    )
-
-    p = sub.add_parser("export", help="export a campaign's runs as CSV or JSON")
-    p.add_argument("campaign", help="campaign id, as status lists them")
-    p.add_argument("--format", choices=["csv", "json"], default="csv", help="(default csv)")
-    p.add_argument("--output", "-o", metavar="FILE", help="file (default: stdout)")
-    _store_arg(p)
+    outputs.add_parsers(sub)
+    params.add_parser(sub)
+    measure.add_parser(sub)
     return parser
-
-
-def _params_export_parser(psub) -> None:
-    q = psub.add_parser(
-        "export",
-        help="export parameters: " + ", ".join(FORMATS),
-        description="One robot's parameters, or every robot's (--all) as one text: a YAML "
-        "stream of ---separated documents (ros2, duckietown), one JSON array (or JSON Lines), "
-        "one C header with per-robot macros; or one file per robot (--out-dir).",
-    )
-    q.add_argument("robot", nargs="?", help="robot id (or --all)")
-    q.add_argument("--all", action="store_true", help="every robot of the fleet")
-    q.add_argument("--format", choices=FORMATS, default="json", help="file format (default json)")
-    q.add_argument("--jsonl", action="store_true", help="json: one robot per line (JSON Lines)")
-    q.add_argument(
-        "--controller",
-        metavar="NAME",
-        help=f"ros2: the controller's node name, e.g. /robot1/{DEFAULT_CONTROLLER} or "
-        f"/**/{DEFAULT_CONTROLLER} (default: {DEFAULT_CONTROLLER})",
-    )
-    _fleet_arg(q)
-    where = q.add_mutually_exclusive_group()
-    where.add_argument("--output", "-o", metavar="FILE", help="one file (default: stdout)")
-    _out_dir_arg(where, "one file per robot in this directory (ROBOT.yaml, .json, .h)")
-    _store_arg(q)
-
-
-def _open_store(path: str) -> Store:
-    return Store.existing(path)
-
-
-def cmd_status(args) -> int:
-    with _open_store(args.store) as store:
-        camps = store.campaigns()
-        if not camps:
-            print("no campaigns")
-        for c in camps:
-            robots = store.robots(c["id"])
-            done = len(store.runs(c["id"], status="completed"))
-            print(
-                f"{c['id']}  fleet {c['fleet']}  {c['status']}  {len(robots)} robots  "
-                f"{done} runs completed"
-            )
-            for r in robots:
-                reason = f" ({r['reason']})" if r["reason"] else ""
-                print(f"    {r['robot_id']:<8} {r['status']}{reason}")
-    return 0
-
-
-def cmd_report(args) -> int:
-    from odocal.coordinator.results.document import write_results
-    from odocal.coordinator.results.from_store import campaign_results
-    from odocal.coordinator.results.report import write_report
-
-    with _open_store(args.store) as store:
-        camp = store.campaign(args.campaign)
-        if camp is None:
-            print(f"no campaign {args.campaign!r} in {args.store}", file=sys.stderr)
-            return 2
-        out = Path(args.out) if args.out else Path(args.store).parent / args.campaign
-        out.mkdir(parents=True, exist_ok=True)
-        results = campaign_results(store, camp["id"], camp["fleet"])
-        write_results(results, out / "results.json")
-        print(write_report(results, out))
-        if args.rerun != "off":
-            from odocal.coordinator.recording.replay import rebuild_from_args
-
-            print(rebuild_from_args(args, store, camp["id"], out, results))
-    return 0
-
-
-def cmd_params(args) -> int:
-    with _open_store(args.store) as store:
-        if args.params_cmd == "show":
-            p = store.latest_params(args.fleet, args.robot)
-            if p is None:
-                print(f"no parameters stored for {args.robot}", file=sys.stderr)
-                return 2
-            print(export(args.robot, p, "json"), end="")
-        elif args.params_cmd == "history":
-            for row in store.params_history(args.fleet, args.robot):
-                p, prov = row.params, row.params.provenance
-                print(
-                    f"v{row.version:<3} {row.state:<11} R_l {p.wheel_radius_left_mm:.4f} "
-                    f"R_r {p.wheel_radius_right_mm:.4f} L {p.half_wheelbase_mm:.4f}  "
-                    f"{prov.source}{'/' + prov.estimator if prov.estimator else ''} "
-                    f"{row.campaign_id}"
-                )
-        elif args.params_cmd == "rollback":
-            p = store.rollback_params(args.fleet, args.robot)
-            print(f"{args.robot}: v{p.version} approved (values of {p.provenance.estimator})")
-            _publish_params(args, args.robot, p)
-        else:
-            return _params_export(args, store)
-    return 0
-
-
-def _params_export(args, store: Store) -> int:
-    """``params export``: one robot's file, every robot's as one text, or a file per robot."""
-    fmt = args.format
-    if args.jsonl and fmt != "json":
-        raise ValueError("--jsonl is for --format json")
-    if args.controller is not None and fmt != "ros2":
-        raise ValueError("--controller is for --format ros2")
-    controller = check_controller(args.controller or DEFAULT_CONTROLLER)
-    if args.all == (args.robot is not None):
-        raise ValueError("name a ROBOT or pass --all (not both)")
-    items = stored_params(store, args.fleet, None if args.all else args.robot)
-    if args.out:
-        print("\n".join(map(str, write_files(items, fmt, Path(args.out), controller=controller))))
-        return 0
-    if args.all or args.jsonl:
-        text = export_all(items, fmt, controller=controller, json_lines=args.jsonl)
-    else:
-        text = export(*items[0], fmt, controller=controller)
-    if args.output:
-        Path(args.output).write_text(text)
-    else:
-        print(text, end="")
-    return 0
-
-
-def _publish_params(args, robot: str, params) -> None:
-    from odocal.coordinator.fleet_bus import FleetBus
-
-    session = zsession.open_session(zsession.config_from_args(args))
-    try:
-        fb = FleetBus(session, args.fleet)
-        fb.publish_params(robot, params)
-        fb.close()
-    finally:
-        zsession.close_session(session)
-    print(
-        f"published on {fb.keys.params(robot)} (agents online apply it; others fetch it on start)"
-    )
-
-
-def cmd_measure(args) -> int:
-    from odocal.coordinator.campaign.measure_ack import deliver
-    from odocal.coordinator.campaign.operator import MeasurementRecord, load_measurements
-    from odocal.schemas import bus
-
-    if args.file:
-        records = load_measurements(args.file)
-    elif None in (args.robot, args.run_id, args.x, args.y, args.theta):
-        print("measure: give ROBOT RUN --x --y --theta, or --file", file=sys.stderr)
-        return 2
-    else:
-        records = [MeasurementRecord(args.robot, args.run_id, args.x, args.y, args.theta)]
-    messages = []
-    for r in records:
-        msg = bus.Measurement(
-            robot_id=r.robot,
-            run_id=r.run_id,
-            x_mm=r.x_mm,
-            y_mm=r.y_mm,
-            theta_deg=r.theta_deg,
-            source="operator",
-        )
-        problem = _measurement_problem(msg, bus)
-        if problem:
-            print(f"measure: {r.robot} {r.run_id}: {problem}; nothing published", file=sys.stderr)
-            return 2
-        messages.append(msg)
-    session = zsession.open_session(zsession.config_from_args(args))
-    try:
-        deliveries = deliver(session, args.fleet, messages, max(0.0, args.timeout))
-    finally:
-        zsession.close_session(session)
-    for d in deliveries:
-        if args.timeout <= 0:
-            print(f"{d.summary}: published (not waiting for an answer)")
-        else:
-            print(d.describe(), file=sys.stdout if d.exit_code == 0 else sys.stderr)
-    return 0 if args.timeout <= 0 else max(d.exit_code for d in deliveries)
-
-
-def _measurement_problem(msg, bus) -> str:
-    """Why a measurement would be refused by its receivers, or ``""``: the contract's bounds
-    (checked by decoding it as they will) and a run id of that robot's UMBmark run
-    (``<campaign>.<robot>.<phase>.umbmark.<direction>.<nn>``)."""
-    try:
-        bus.decode(bus.encode(msg), bus.Measurement)
-    except bus.BusDecodeError as exc:
-        return str(exc)
-    parts = msg.run_id.split(".")
-    if len(parts) != 6 or parts[1] != msg.robot_id or parts[3] != "umbmark":
-        return (
-            f"run id {msg.run_id!r} is not a UMBmark run of robot {msg.robot_id!r} "
-            "(expected CAMPAIGN.ROBOT.PHASE.umbmark.DIRECTION.NN, as the coordinator prints it)"
-        )
-    return ""
-
-
-def cmd_tracks(args) -> int:
-    from odocal.coordinator.results.track_svg import write_track_files
-
-    sizes = dict(straight_mm=args.straight, arc_radius_mm=args.arc_radius, side_mm=args.side,
-                 strip_mm=args.strip, approach_mm=args.approach)  # fmt: skip
-    print("\n".join(write_track_files(Path(args.legacy_out or args.out), **sizes)))
-    return 0
-
-
-def cmd_export(args) -> int:
-    from odocal.coordinator.results.runs_table import run_rows, write_rows
-
-    with _open_store(args.store) as store:
-        if store.campaign(args.campaign) is None:
-            print(f"no campaign {args.campaign!r} in {args.store}", file=sys.stderr)
-            return 2
-        rows = run_rows(store, args.campaign)
-    if not args.output:
-        write_rows(rows, sys.stdout, args.format)
-        return 0
-    with open(args.output, "w", newline="") as out:
-        write_rows(rows, out, args.format)
-    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -473,14 +158,8 @@ def main(argv: list[str] | None = None) -> int:
             from odocal.coordinator.app import run_fleet
 
             return run_fleet(args)
-        return {
-            "status": cmd_status,
-            "report": cmd_report,
-            "params": cmd_params,
-            "measure": cmd_measure,
-            "export": cmd_export,
-            "tracks": cmd_tracks,
-        }[args.cmd](args)
+        handlers = {**outputs.HANDLERS, "params": params.run, "measure": measure.run}
+        return handlers[args.cmd](args)
     except (StoreError, ValueError) as exc:
         print(f"odocal-coordinator {args.cmd}: {exc}", file=sys.stderr)
         return 2
