@@ -50,8 +50,11 @@ class Timer:
 
 
 def _run(procedure: int, direction: int, v: int, laps: int = 1):
-    return lambda r: sp.Run(seq=r, run_id=r, procedure=procedure, direction=direction,
-                            laps=laps, speed_mm_s=v, size_mm=500, telemetry_period_ms=0)  # fmt: skip
+    def make(r: int) -> sp.Run:
+        return sp.Run(seq=r, run_id=r, procedure=procedure, direction=direction, laps=laps,
+                      speed_mm_s=v, size_mm=500, telemetry_period_ms=0)  # fmt: skip
+
+    return make
 
 
 def _close(predicted: float, measured: list[float]) -> None:
