@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from odocal.commandline import complete_path
 from odocal.coordinator.store import Store
 
 #: Where every command writes and reads by default.
@@ -13,17 +14,20 @@ DEFAULT_OUT = "odocal-out"
 
 def store_arg(p: argparse.ArgumentParser) -> None:
     """``--store FILE`` (default ``odocal-out/odocal.sqlite``)."""
-    p.add_argument(
+    store = p.add_argument(
         "--store",
         metavar="FILE",
         default=str(Path(DEFAULT_OUT) / "odocal.sqlite"),
         help="the campaign store (default: %(default)s)",
     )
+    complete_path(store)
 
 
 def out_dir_arg(p, help: str, default: str | None = None) -> None:
     """``--out-dir DIR`` (dest ``out``); ``--out``, its old spelling, still works, unlisted."""
-    p.add_argument("--out-dir", dest="out", metavar="DIR", default=default, help=help)
+    complete_path(
+        p.add_argument("--out-dir", dest="out", metavar="DIR", default=default, help=help), "dir"
+    )
     p.add_argument("--out", dest="out", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
 

@@ -9,6 +9,10 @@
   debug`` mean the same (every subcommand's parser is a :class:`CommandParser`, whose own
   ``--log-level`` leaves the program's default alone unless given);
 * print ``PROG VERSION`` on ``--version`` (:data:`odocal.__version__`);
+* print a shell completion script on ``--print-completion bash|zsh|tcsh`` (shtab: the script
+  is generated from the parser itself, so it never goes stale, and completing costs the shell
+  nothing: no Python runs at each TAB); :func:`complete_path` marks an option that takes a file
+  or a directory;
 * report a usage error in one line, ``PROG: error: WHAT (see PROG --help)``, exit status 2;
 * log to stderr with one format, and route Python warnings (a library's ``RuntimeWarning``,
   say) into that log as records of the ``py.warnings`` logger (:func:`configure_logging`),
@@ -70,7 +74,24 @@ def command_parser(prog: str, description: str, *, default_level: str) -> Comman
     parser.add_argument(
         "--version", action="version", version=f"{prog} {__version__}", help="print the version"
     )
+    import shtab  # the completion script generator (a small pure-Python dependency)
+
+    shtab.add_argument_to(
+        parser,
+        "--print-completion",
+        help="print a shell completion script and exit, e.g. "
+        f"`{prog} --print-completion bash > ~/.local/share/bash-completion/completions/{prog}`",
+    )
     return parser
+
+
+def complete_path(action: argparse.Action, kind: str = "file") -> argparse.Action:
+    """Mark ``action`` (what ``add_argument`` returned) as taking a ``file`` or a ``dir``, for
+    the completion script; returns it."""
+    import shtab
+
+    action.complete = shtab.DIRECTORY if kind == "dir" else shtab.FILE  # type: ignore[attr-defined]
+    return action
 
 
 def configure_logging(level: str) -> None:
