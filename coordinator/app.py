@@ -23,7 +23,8 @@ from odocal.coordinator.campaign.hands_off import HandsOffWalk
 from odocal.coordinator.campaign.measure_ack import MeasurementDesk
 from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
 from odocal.coordinator.campaign.plan import CampaignConfig
-from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped, Progress
+from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped
+from odocal.coordinator.commands.run_options import config_from_args
 from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.recording.campaign_view import CampaignRerun
 from odocal.coordinator.recording.recorder import recorder_from_args
@@ -41,65 +42,6 @@ Start an agent per robot, pointed at this coordinator, e.g.
 or try a simulated fleet:
     odocal-coordinator run-fleet --sim 3
 """
-
-
-def config_from_args(args) -> CampaignConfig:
-    from odocal.coordinator.campaign.plan import parse_fleet_spread, parse_tracks
-
-    spread = parse_fleet_spread(args.fleet_spread or "")
-    return CampaignConfig(
-        linear_runs=args.linear_runs,
-        umbmark_runs_per_direction=args.umbmark_runs,
-        umbmark_laps=args.umbmark_laps,
-        circuit_runs_per_direction=args.circuit_runs,
-        speed_mm_s=args.speed,
-        telemetry_period_ms=args.telemetry_ms,
-        max_attempts=args.max_attempts,
-        run_timeout_s=args.run_timeout,
-        estimator=args.estimator,
-        tracks=parse_tracks(args.tracks or ""),
-        post_calibration=not args.no_post,
-        track_scale=args.track_scale,
-        track_scale_sd=args.track_scale_sd,
-        fleet_spread_radius_mm=spread[0],
-        fleet_spread_half_wheelbase_mm=spread[1],
-        hands_off=args.hands_off,
-        station_approach_mm=args.station_approach,
-    )
-
-
-def _progress_display(enabled: bool):
-    """A rich progress bar fed from the runner's counters (a no-op when disabled)."""
-    if not enabled:
-        return None, lambda _p: None
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-    from rich.progress import Progress as RP
-
-    rp = RP(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        TextColumn("{task.fields[phases]}"),
-    )
-    task = rp.add_task("runs", total=1, phases="")
-
-    def update(p: Progress) -> None:
-        with p.lock:
-            counts: dict[str, int] = {}
-            for ph in p.robots.values():
-                counts[ph] = counts.get(ph, 0) + 1
-            phases = " ".join(f"{k}:{v}" for k, v in sorted(counts.items()))
-            rp.update(task, total=max(1, p.runs_total), completed=p.runs_done, phases=phases)
-
-    return rp, update
 
 
 class CampaignSetupError(RuntimeError):
@@ -279,11 +221,13 @@ def _run_fleet(args) -> int:
         # hands-off, a placed robot waits for its button: the runs before it start by themselves
         button = config.hands_off or not args.no_button
         operator = AutoOperator() if unattended else TerminalOperator(button=button)
-        rp, update = _progress_display(sys.stderr.isatty() and not args.quiet)
+        view = _live_view(args, store, cid, config, robots, unattended)
         runner = CampaignRunner(
             store, fb, cid, fleet, robots, config, operator=operator, truths=truths,
-            on_change=update,
+            on_change=view.update if view is not None else None,
         )  # fmt: skip
+        if view is not None and isinstance(operator, TerminalOperator):
+            operator.around_prompt = view.paused
         if config.hands_off:
             HandsOffWalk(runner).install()
         signals.stop = runner.abort
@@ -294,14 +238,16 @@ def _run_fleet(args) -> int:
         if args.resume:
             viz.replay(store, cid)  # the runs done before: the new fleet.rrd holds every run
         viz.attach(fb)
-        if rp is not None:
-            stack.enter_context(rp)
+        if view is not None:
+            stack.enter_context(view)
         if sim is not None:
             # once every run is done and stored the simulated fleet is not needed for the
             # outputs (its idle clock would only compete with them for the CPU)
             runner.on_runs_done = sim.terminate
         try:
             results = runner.run()
+            if view is not None:
+                view.close()  # the outputs' lines after it, not through it
         except CampaignStopped:
             print(
                 f"campaign {cid} stopped; nothing was lost. Continue it with:\n"
@@ -310,6 +256,19 @@ def _run_fleet(args) -> int:
             )
             return signals.exit_code if signals.signum else 1
         return _finish(results, viz, out_dir, cid, robots)
+
+
+def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, unattended: bool):
+    """The terminal display (``commands.live_view``), or None: ``--quiet``, no terminal."""
+    if args.quiet or not sys.stderr.isatty():
+        return None
+    from odocal.coordinator.campaign.schedule import NO_PEOPLE
+    from odocal.coordinator.commands.live_view import campaign_view
+    from odocal.coordinator.commands.run_options import lab_from_args
+
+    done = [r.run_id for r in store.runs(cid) if r.status in ("completed", "skipped")]
+    lab = NO_PEOPLE if unattended else lab_from_args(args)
+    return campaign_view(config, robots, cid, lab, done)
 
 
 def _finish(results: dict, viz: CampaignRerun, out_dir: Path, cid: str, robots: list[str]) -> int:

@@ -1,8 +1,10 @@
 """``odocal-coordinator``: fleet campaigns (discovery, scheduling, estimation, parameters).
 
-Subcommands: ``run-fleet`` (a campaign, on the bus or ``--sim``: its options are here), and
-from :mod:`odocal.coordinator.commands` ``status``, ``report``, ``params
-show|history|rollback|export``, ``measure``, ``tracks``, ``export``.
+Subcommands: ``run-fleet`` (a campaign, on the bus or ``--sim``: its options are here) and
+``plan`` (the same options: the campaign's schedule and duration), with a campaign file under
+both (``--campaign``, ``--save-campaign``); from :mod:`odocal.coordinator.commands`
+``status``, ``report``, ``params show|history|rollback|export``, ``measure``, ``tracks``,
+``export``.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import zenoh
 from odocal import commandline
 from odocal.agent import zsession
 from odocal.coordinator.campaign.plan import CampaignConfig
-from odocal.coordinator.commands import measure, outputs, params
+from odocal.coordinator.commands import campaign_file, measure, outputs, params, plan, run_options
 from odocal.coordinator.commands.common import DEFAULT_OUT, out_dir_arg
 from odocal.coordinator.recording.sinks import add_rerun_arguments
 from odocal.coordinator.store import StoreError
@@ -24,7 +26,7 @@ from odocal.coordinator.store import StoreError
 MAX_ROBOTS = 1000
 
 
-def _run_fleet_parser(sub) -> None:
+def _run_fleet_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "run-fleet",
         help="run a calibration campaign on the robots on the bus (or a simulated fleet)",
@@ -32,6 +34,27 @@ def _run_fleet_parser(sub) -> None:
         "(baseline linear + UMBmark, calibration circuit, estimate, apply, post-calibration), "
         "persist everything, write results.json and report.md.",
     )
+    _run_fleet_options(p)
+    return p
+
+
+def _plan_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "plan",
+        help="the schedule and expected duration of a campaign (run-fleet's options)",
+        description="The schedule of a campaign on the given tracks and its expected "
+        "real-world duration: each robot's driving time from the procedures' lengths and "
+        "speed, a person's placements and measurements, the bottleneck, the person's own "
+        "time; attended or --hands-off. Robots: --robots N (a count) or IDS, the --sim "
+        "scenario's, or those on the bus (--expect N: as soon as N joined). Nothing is run.",
+    )
+    _run_fleet_options(p)
+    plan.add_arguments(p)
+    return p
+
+
+def _run_fleet_options(p) -> None:
+    """``run-fleet``'s options (``plan`` takes them too)."""
     g = p.add_argument_group("robots")
     g.add_argument("--fleet", default="default", help="fleet name (default: %(default)s)")
     g.add_argument("--expect", type=int, help="wait for N robots (and calibrate at most N)")
@@ -59,6 +82,8 @@ def _run_fleet_parser(sub) -> None:
     o.add_argument("--quiet", action="store_true", help="no progress display")
     add_rerun_arguments(p)
     zsession.add_zenoh_arguments(p, default_connect=(), default_listen=(zsession.DEFAULT_ENDPOINT,))
+    run_options.add_lab_arguments(p)
+    campaign_file.add_arguments(p)
 
 
 def _campaign_options(c) -> None:
@@ -130,7 +155,10 @@ def _campaign_options(c) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(campaign_defaults: dict | None = None) -> argparse.ArgumentParser:
+    """The program's parser; ``campaign_defaults`` (dest → value) on ``run-fleet``'s and
+    ``plan``'s (how :func:`~odocal.coordinator.commands.campaign_file.resolve` tells the
+    options given)."""
     parser = commandline.command_parser(
         "odocal-coordinator",
         "Calibrate a fleet of 3pi+ robots over Zenoh: schedule the seed paper's protocol, "
@@ -138,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
         default_level="warning",
     )
     sub = parser.add_subparsers(dest="cmd", metavar="COMMAND")
-    _run_fleet_parser(sub)
+    for p in (_run_fleet_parser(sub), _plan_parser(sub)):
+        p.set_defaults(**(campaign_defaults or {}))
 
     outputs.add_parsers(sub)
     params.add_parser(sub)
@@ -154,6 +183,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if args.cmd in ("run-fleet", "plan"):
+            args = _with_campaign_file(args, argv)
+        if args.cmd == "plan":
+            return plan.run(args)
         if args.cmd == "run-fleet":
             from odocal.coordinator.app import run_fleet
 
@@ -168,6 +201,17 @@ def main(argv: list[str] | None = None) -> int:
             f"odocal-coordinator {args.cmd}: cannot open the Zenoh session: {exc}", file=sys.stderr
         )
         return 2
+
+
+def _with_campaign_file(args, argv: list[str] | None):
+    """``--campaign FILE`` under the command line's options, checked; ``--save-campaign``."""
+    args = campaign_file.resolve(
+        args, lambda d: build_parser(d).parse_args(argv), counts=args.cmd == "plan"
+    )
+    if args.save_campaign:
+        path = campaign_file.save(args, args.save_campaign, f"odocal-coordinator {args.cmd}")
+        print(f"campaign file: {path}", file=sys.stderr)
+    return args
 
 
 if __name__ == "__main__":

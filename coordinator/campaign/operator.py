@@ -18,6 +18,7 @@ import io
 import sys
 import threading
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Protocol, TextIO
 
@@ -113,9 +114,11 @@ class TerminalOperator:
         self._in = stdin or sys.stdin
         self._out = stdout or sys.stdout
         self._lock = threading.Lock()
+        #: what a prompt runs inside (the terminal display pauses for it)
+        self.around_prompt: Callable[[], AbstractContextManager] = nullcontext
 
     def _ask(self, text: str) -> str:
-        with self._lock:
+        with self._lock, self.around_prompt():
             self._out.write(text)
             self._out.flush()
             line = self._in.readline()

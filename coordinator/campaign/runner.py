@@ -25,7 +25,6 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 
 import msgspec
 
@@ -38,6 +37,7 @@ from odocal.coordinator.campaign.plan import (
     phase_runs,
     run_cmd,
 )
+from odocal.coordinator.campaign.progress import Progress
 from odocal.coordinator.campaign.result_check import result_problem
 from odocal.coordinator.campaign.retry import COMPLETED, Outcome, RetryBudget, failed, refused
 from odocal.coordinator.campaign.track_pool import TrackPool, TrackSlot
@@ -54,6 +54,8 @@ from odocal.schemas.params import RobotParams
 
 log = logging.getLogger(__name__)
 
+#: Run states that count as over (the progress and the ETA).
+OVER_STATES = ("completed", "skipped")
 #: Run states in which a run's events, result and measurement are stored.
 OPEN_RUN_STATES = ("planned", "running")
 #: Events stored per run; a normal run has a few dozen (lifecycle, ticks, sections).
@@ -66,24 +68,6 @@ class RobotFailed(RuntimeError):
 
 class CampaignStopped(RuntimeError):
     """The campaign was stopped (a signal): nothing is marked failed, ``--resume`` continues."""
-
-
-@dataclass
-class Progress:
-    """Counters the terminal display and ``campaign/<cid>/progress`` show."""
-
-    runs_total: int = 0
-    runs_done: int = 0
-    robots: dict[str, str] = field(default_factory=dict)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def set_phase(self, robot: str, phase: str) -> None:
-        with self.lock:
-            self.robots[robot] = phase
-
-    def run_done(self) -> None:
-        with self.lock:
-            self.runs_done += 1
 
 
 class CampaignRunner:
@@ -189,7 +173,10 @@ class CampaignRunner:
             self.store.create_campaign(self.cid, self.fleet, msgspec.to_builtins(self.cfg))
         for rid in self.robots:
             self.store.add_robot(self.cid, rid, truth=self.truths.get(rid))
-            for spec in campaign_runs(self.cfg, self.cid, rid):
+            specs = campaign_runs(self.cfg, self.cid, rid)
+            over = [r.run_id for r in self.store.runs(self.cid, rid) if r.status in OVER_STATES]
+            self.progress.planned(rid, len(specs), over)
+            for spec in specs:
                 self.store.plan_run(
                     spec.run_id,
                     self.cid,
@@ -201,7 +188,7 @@ class CampaignRunner:
                 )
         rows = self.store.runs(self.cid)
         self.progress.runs_total = len(rows)
-        self.progress.runs_done = sum(r.status in ("completed", "skipped") for r in rows)
+        self.progress.runs_done = sum(r.status in OVER_STATES for r in rows)
 
     def run(self) -> dict:
         """Run every robot to the end; return ``results.json``'s content."""
@@ -284,7 +271,7 @@ class CampaignRunner:
 
     def set_status(self, rid: str, status: str, reason: str = "") -> None:
         self.store.set_robot_status(self.cid, rid, status, reason)
-        self.progress.set_phase(rid, status)
+        self.progress.set_phase(rid, status, reason)
         self._changed()
 
     def _changed(self) -> None:
@@ -356,6 +343,9 @@ class CampaignRunner:
         budget = RetryBudget(max_attempts or self.cfg.max_attempts)
         while not budget.exhausted:
             self.check_stop()
+            label = f"{spec.procedure} {spec.direction}"
+            self.progress.trying(spec.robot_id, label, str(slot), budget.attempts + 1)
+            self._on_change(self.progress)
             outcome = self._attempt(spec, slot, starts, check)
             if outcome.kind == "completed":
                 return
@@ -364,6 +354,7 @@ class CampaignRunner:
                 self.store.abort_run(spec.run_id, "campaign stopped")
                 raise CampaignStopped("campaign stopped")
             self.store.abort_run(spec.run_id, outcome.reason)
+            self.progress.problem(spec.robot_id, outcome.reason)
             costly = budget.charge(outcome)
             if costly:
                 log.warning("%s attempt %d: %s", spec.run_id, budget.attempts, outcome.reason)
@@ -379,7 +370,7 @@ class CampaignRunner:
     def skip(self, spec: RunSpec, reason: str) -> None:
         """Leave a planned run undone for good, saying why (it counts as over)."""
         self.store.abort_run(spec.run_id, reason, skipped=True)
-        self.progress.run_done()
+        self.progress.run_done(spec.robot_id, spec.run_id)
         self._changed()
 
     def _attempt(self, spec: RunSpec, slot: TrackSlot, starts: StartPolicy, check) -> Outcome:
@@ -411,7 +402,7 @@ class CampaignRunner:
         if spec.procedure == "umbmark" and not self._measured(spec):
             return failed("no end-pose measurement")
         if self.store.complete_run(run_id, self.bus_raw(result)):
-            self.progress.run_done()
+            self.progress.run_done(rid, run_id)
             self._changed()
         return COMPLETED
 

@@ -352,23 +352,46 @@ class Eta:
 
     The plan says how much work (each run's span: placement, overhead, driving, measurement)
     is done by each moment :math:`\tau` of the plan, :math:`W(\tau)`. With :math:`w` the work
-    of the runs over now (completed or skipped), the campaign is where the plan is at
-    :math:`\tau^* = W^{-1}(w)`; reality runs :math:`k = t / (\tau^* - \tau_0)` times the plan
-    (:math:`t` the wall time since the start, :math:`\tau_0` where a resumed campaign began),
-    so the time left is :math:`k\,(T - \tau^*)` with :math:`T` the plan's duration. Before the
-    first run is over, :math:`k = 1`. A robot that failed takes its runs not yet over out of
-    the plan's remaining work (and so shortens what is left in proportion).
+    of the runs over now (completed or skipped, :meth:`done`), the campaign is where the plan
+    is at :math:`\tau^* = W^{-1}(w)`; reality runs :math:`k = t / (\tau^* - \tau_0)` times the
+    plan (:math:`t` the wall time since the start, :math:`\tau_0` where a resumed campaign
+    began), so the time left is :math:`k\,(T - \tau^*)` with :math:`T` the plan's duration;
+    before a run is over, :math:`T - \tau_0 - t`. A robot that failed (:meth:`failed`) takes
+    its runs not yet over out of the remaining work, which shortens what is left in proportion.
+    Each update is :math:`O(\log n)` (a failure: its robot's runs).
     """
 
     def __init__(self, plan: Schedule, done: Sequence[str] = ()) -> None:
         runs = sorted(plan.runs(), key=lambda r: r.end_s)
         self.duration = plan.duration_s
         self.cost = {r.spec.run_id: r.end_s - r.start_s for r in runs}
-        self.robot_of = {r.spec.run_id: r.spec.robot_id for r in runs}
+        self.runs_of: dict[str, list[str]] = {}
+        for r in runs:
+            self.runs_of.setdefault(r.spec.robot_id, []).append(r.spec.run_id)
         self.ends = [r.end_s for r in runs]
         self.work = list(itertools.accumulate(r.end_s - r.start_s for r in runs))
         self.total = self.work[-1] if self.work else 0.0
-        self.tau0 = self.plan_time(sum(self.cost.get(r, 0.0) for r in done))
+        self.w = 0.0
+        self.lost = 0.0
+        self.over: set[str] = set()
+        self.gone: set[str] = set()
+        for run_id in done:
+            self.done(run_id)
+        self.tau0 = self.plan_time(self.w)
+
+    def done(self, run_id: str) -> None:
+        """A run is over."""
+        if run_id in self.over or run_id not in self.cost:
+            return
+        self.over.add(run_id)
+        self.w += self.cost[run_id]
+
+    def failed(self, robot: str) -> None:
+        """A robot failed: its runs not over will not be driven."""
+        if robot in self.gone:
+            return
+        self.gone.add(robot)
+        self.lost += sum(self.cost[r] for r in self.runs_of.get(robot, ()) if r not in self.over)
 
     def plan_time(self, w: float) -> float:
         """:math:`W^{-1}(w)`: the plan's moment by which ``w`` of work is done."""
@@ -382,17 +405,12 @@ class Eta:
         frac = (w - w0) / (self.work[i] - w0) if self.work[i] > w0 else 1.0
         return t0 + frac * (self.ends[i] - t0)
 
-    def remaining_s(self, done: Sequence[str], elapsed_s: float, failed=()) -> float:
-        """Seconds left, given the runs over (ids), the wall time since the start and the
-        robots that failed."""
-        done_set, gone = set(done), set(failed)
-        w = sum(self.cost.get(r, 0.0) for r in done_set)
-        lost = sum(
-            c for r, c in self.cost.items() if r not in done_set and self.robot_of[r] in gone
-        )
-        tau = self.plan_time(w)
+    def remaining_s(self, elapsed_s: float) -> float:
+        """Seconds left, ``elapsed_s`` after the start."""
+        tau = self.plan_time(self.w)
         left = max(self.duration - tau, 0.0)
-        if self.total > w:
-            left *= max(0.0, 1.0 - lost / (self.total - w))
-        k = elapsed_s / (tau - self.tau0) if tau - self.tau0 > 1e-9 else 1.0
-        return k * left if tau > self.tau0 else max(left - elapsed_s, 0.0)
+        if self.total > self.w:
+            left *= max(0.0, 1.0 - self.lost / (self.total - self.w))
+        if tau - self.tau0 <= 1e-9:
+            return max(left - elapsed_s, 0.0)
+        return elapsed_s / (tau - self.tau0) * left

@@ -75,22 +75,33 @@ def test_hands_off_asks_one_placement_per_robot_and_queues_for_stations() -> Non
 
 def test_the_eta_follows_the_plan_and_scales_with_reality() -> None:
     plan = schedule(CampaignConfig(**SHORT, tracks={"square": 1}), ["a", "b"], LabTimes())
-    eta = Eta(plan)
     runs = sorted(plan.runs(), key=lambda r: r.end_s)
-    assert eta.remaining_s([], 0.0) == pytest.approx(plan.duration_s)
     half = runs[: len(runs) // 2]
     on_time = half[-1].end_s
     done = [r.spec.run_id for r in half]
-    assert eta.remaining_s(done, on_time) == pytest.approx(plan.duration_s - on_time, rel=1e-6)
-    assert eta.remaining_s(done, 2 * on_time) == pytest.approx(
-        2 * (plan.duration_s - on_time), rel=1e-6
-    )
+
+    def eta_after(ids, failed=()) -> Eta:
+        eta = Eta(plan)
+        for run_id in ids:
+            eta.done(run_id)
+        for robot in failed:
+            eta.failed(robot)
+        return eta
+
+    assert Eta(plan).remaining_s(0.0) == pytest.approx(plan.duration_s)
+    assert eta_after(done).remaining_s(on_time) == pytest.approx(plan.duration_s - on_time)
+    # reality twice as slow as the plan: twice the time left
+    slow = eta_after(done).remaining_s(2 * on_time)
+    assert slow == pytest.approx(2 * (plan.duration_s - on_time))
     # robot b failed: only a's remaining work is left
-    left_b = eta.remaining_s(done, on_time, failed=["b"])
+    left_b = eta_after(done, failed=["b"]).remaining_s(on_time)
     assert 0 < left_b < plan.duration_s - on_time
     # a resumed campaign: the runs done before do not count as progress made now
     resumed = Eta(plan, done=done)
-    assert resumed.remaining_s(done, 10.0) == pytest.approx(plan.duration_s - on_time - 10.0)
+    assert resumed.remaining_s(10.0) == pytest.approx(plan.duration_s - on_time - 10.0)
+    nxt = runs[len(half)]
+    resumed.done(nxt.spec.run_id)
+    assert resumed.remaining_s(nxt.end_s - on_time) == pytest.approx(plan.duration_s - nxt.end_s)
 
 
 def _campaign(tmp_path: Path, *extra: str) -> dict:
