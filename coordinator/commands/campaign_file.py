@@ -26,7 +26,7 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from odocal.coordinator.campaign.plan import EstimatorName, TrackKind, parse_fleet_spread
+from odocal.coordinator.campaign.plan import EstimatorName, parse_fleet_spread
 from odocal.schemas.serial_messages import RobotId
 
 Count = Annotated[int, msgspec.Meta(ge=0, le=100)]
@@ -37,6 +37,15 @@ Port = Annotated[int, msgspec.Meta(ge=0, le=65535)]
 class FleetSpread(msgspec.Struct, frozen=True, forbid_unknown_fields=True, rename="kebab"):
     radius: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 0.06
     half_wheelbase: Annotated[float, msgspec.Meta(gt=0.0, le=5.0)] = 0.15
+
+
+class Tracks(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True):
+    """``tracks = {circuit = 2, square = 1, strip = 1}``: a kind left out is unlimited."""
+
+    circuit: Annotated[int, msgspec.Meta(ge=1, le=1000)] | None = None
+    square: Annotated[int, msgspec.Meta(ge=1, le=1000)] | None = None
+    strip: Annotated[int, msgspec.Meta(ge=1, le=1000)] | None = None
+    station: Annotated[int, msgspec.Meta(ge=1, le=1000)] | None = None
 
 
 class CampaignFile(
@@ -62,7 +71,7 @@ class CampaignFile(
     max_attempts: Annotated[int, msgspec.Meta(ge=1, le=100)] | None = None
     run_timeout: Annotated[float, msgspec.Meta(gt=0.0, le=3600.0)] | None = None
     estimator: EstimatorName | None = None
-    tracks: dict[TrackKind, Annotated[int, msgspec.Meta(ge=1, le=1000)]] | None = None
+    tracks: Tracks | None = None
     no_post: bool | None = None
     hands_off: bool | None = None
     station_approach: Annotated[int, msgspec.Meta(ge=100, le=2000)] | None = None
@@ -136,14 +145,11 @@ def load(path: str | Path) -> CampaignFile:
 
 def _named(message: str) -> str:
     """msgspec's ``Expected `int | null` >= 10 - at `$.speed``` as ``speed: Expected `int` >=
-    10`` (``a key of tracks: ...`` for a table's key)."""
+    10``."""
     what, sep, where = message.partition(" - at ")
     what = what.replace(" | null", "")
     found = re.search(r"`\$\.([^`]*)`", where)
-    if not sep or found is None:
-        return what
-    key = found.group(1)
-    return f"{'a key of ' if where.startswith('`key`') else ''}{key}: {what}"
+    return f"{found.group(1)}: {what}" if sep and found else what
 
 
 def to_options(cf: CampaignFile) -> dict[str, object]:
@@ -157,7 +163,8 @@ def to_options(cf: CampaignFile) -> dict[str, object]:
         if name == "robots":
             value = ",".join(value) if isinstance(value, list) else str(value)
         elif name == "tracks":
-            value = ",".join(f"{k}={n}" for k, n in value.items())
+            kinds = msgspec.to_builtins(value)
+            value = ",".join(f"{k}={n}" for k, n in kinds.items())
         elif name == "fleet_spread":
             value = f"radius={value.radius},half_wheelbase={value.half_wheelbase}"
         elif name == "rerun_path":

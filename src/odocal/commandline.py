@@ -9,10 +9,10 @@
   debug`` mean the same (every subcommand's parser is a :class:`CommandParser`, whose own
   ``--log-level`` leaves the program's default alone unless given);
 * print ``PROG VERSION`` on ``--version`` (:data:`odocal.__version__`);
-* print a shell completion script on ``--print-completion bash|zsh|tcsh`` (shtab: the script
-  is generated from the parser itself, so it never goes stale, and completing costs the shell
-  nothing: no Python runs at each TAB); :func:`complete_path` marks an option that takes a file
-  or a directory;
+* print a shell completion script on ``--print-completion SHELL`` (bash, zsh, tcsh; ``--help``
+  lists every shell the installed shtab supports). The script is generated from the parser
+  itself, so it never goes stale, and completing costs the shell nothing: no Python runs at
+  each TAB. :func:`complete_path` marks an option that takes a file or a directory;
 * report a usage error in one line, ``PROG: error: WHAT (see PROG --help)``, exit status 2;
 * log to stderr with one format, and route Python warnings (a library's ``RuntimeWarning``,
   say) into that log as records of the ``py.warnings`` logger (:func:`configure_logging`),
