@@ -221,13 +221,11 @@ def _run_fleet(args) -> int:
         # hands-off, a placed robot waits for its button: the runs before it start by themselves
         button = config.hands_off or not args.no_button
         operator = AutoOperator() if unattended else TerminalOperator(button=button)
-        view = _live_view(args, store, cid, config, robots, unattended)
+        view = _live_view(args, store, cid, config, robots, operator)
         runner = CampaignRunner(
             store, fb, cid, fleet, robots, config, operator=operator, truths=truths,
             on_change=view.update if view is not None else None,
         )  # fmt: skip
-        if view is not None and isinstance(operator, TerminalOperator):
-            operator.around_prompt = view.paused
         if config.hands_off:
             HandsOffWalk(runner).install()
         signals.stop = runner.abort
@@ -258,8 +256,9 @@ def _run_fleet(args) -> int:
         return _finish(results, viz, out_dir, cid, robots)
 
 
-def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, unattended: bool):
-    """The terminal display (``commands.live_view``), or None: ``--quiet``, no terminal."""
+def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, operator):
+    """The terminal display (``commands.live_view``), or None: ``--quiet``, no terminal. Its
+    ETA counts a person's times unless nobody is asked; a prompt pauses it."""
     if args.quiet or not sys.stderr.isatty():
         return None
     from odocal.coordinator.campaign.schedule import NO_PEOPLE
@@ -267,8 +266,11 @@ def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, una
     from odocal.coordinator.commands.run_options import lab_from_args
 
     done = [r.run_id for r in store.runs(cid) if r.status in ("completed", "skipped")]
-    lab = NO_PEOPLE if unattended else lab_from_args(args)
-    return campaign_view(config, robots, cid, lab, done)
+    lab = NO_PEOPLE if isinstance(operator, AutoOperator) else lab_from_args(args)
+    view = campaign_view(config, robots, cid, lab, done)
+    if isinstance(operator, TerminalOperator):
+        operator.around_prompt = view.paused
+    return view
 
 
 def _finish(results: dict, viz: CampaignRerun, out_dir: Path, cid: str, robots: list[str]) -> int:

@@ -123,11 +123,16 @@ class LiveView:
             console=self.console, auto_refresh=False,
         )  # fmt: skip
         self.task = self.bar.add_task("runs", total=1, eta="", phases="")
-        # stdout only when it is the terminal too (a file keeps what is printed to it)
-        self.live = Live(console=self.console, get_renderable=self.render, refresh_per_second=4,
-                         redirect_stdout=sys.stdout.isatty(), redirect_stderr=True)  # fmt: skip
+        self.live = self.new_live()
         self.swapped: list[logging.StreamHandler] = []
         self.handler: ConsoleLogHandler | None = None
+
+    def new_live(self) -> Live:
+        """A live display (a fresh one after a pause: it must not move the cursor over what was
+        printed meanwhile). stdout is redirected only when it is the terminal too (a file keeps
+        what is printed to it)."""
+        return Live(console=self.console, get_renderable=self.render, refresh_per_second=4,
+                    redirect_stdout=sys.stdout.isatty(), redirect_stderr=True)  # fmt: skip
 
     def update(self, p: Progress) -> None:
         with self.lock:
@@ -201,11 +206,14 @@ class LiveView:
 
     @contextmanager
     def paused(self) -> Iterator[None]:
-        """The display off while a person answers a prompt."""
+        """The display off (and erased: the prompt takes its place) while a person answers a
+        prompt; back under the answer."""
+        self.live.transient = True
         self.live.stop()
         try:
             yield
         finally:
+            self.live = self.new_live()
             self.live.start()
 
 
