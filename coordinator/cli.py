@@ -64,7 +64,9 @@ def _run_fleet_options(p) -> None:
         default=MAX_ROBOTS,
         help="never adopt more robots than this (default %(default)s: what this machine runs)",
     )
-    g.add_argument("--robots", help="comma-separated robot ids to calibrate")
+    g.add_argument(
+        "--robots", help="comma-separated robot ids to calibrate (plan: or one number, a count)"
+    )
     g.add_argument(
         "--discovery-timeout", type=float, default=30.0, help="seconds to wait for robots"
     )
