@@ -58,6 +58,10 @@ class TypedPublisher:
         self.key = key
         self.cls = cls
         self.reliable = issubclass(cls, RELIABLE_TYPES) if reliable is None else reliable
+        # a put holds the Zenoh publisher (it releases the GIL meanwhile); undeclaring it then
+        # from another thread fails with "Already borrowed": the two take turns
+        self._lock = threading.Lock()
+        self._closed = False
         self._pub = session.declare_publisher(
             key,
             encoding=encoding(cls),
@@ -74,8 +78,12 @@ class TypedPublisher:
         """Publish ``msg``; ``False`` (logged) if the session is gone."""
         if not isinstance(msg, self.cls):
             raise TypeError(f"{self.key} publishes {self.cls.__name__}, not {type(msg).__name__}")
+        payload = B.encode(msg)
         try:
-            self._pub.put(B.encode(msg))
+            with self._lock:
+                if self._closed:
+                    return False
+                self._pub.put(payload)
             return True
         except zenoh.ZError as exc:
             log.warning("publish on %s failed: %s", self.key, exc)
@@ -103,8 +111,11 @@ class TypedPublisher:
             listener.undeclare()
 
     def undeclare(self) -> None:
-        with contextlib.suppress(zenoh.ZError):
-            self._pub.undeclare()
+        """Undeclare once no put is running; later puts return ``False``."""
+        with self._lock, contextlib.suppress(zenoh.ZError):
+            if not self._closed:
+                self._closed = True
+                self._pub.undeclare()
 
 
 def finalize(query: zenoh.Query) -> None:

@@ -30,10 +30,14 @@ half-wheelbase.
 :math:`\tau` is a prior (the manufacturing spread: 0.06 mm for radii, 0.15 mm for the
 half-wheelbase, the seed's robots' spread) until the fleet is large enough to measure it (from
 15 robots): then :math:`\tau = \max(\tau_{prior}, \hat\tau)` with the robust
-:math:`\hat\tau^2 = (1.4826\,\mathrm{MAD})^2 - \operatorname{med} s_i^2`. With fewer than three
-robots nothing is judged: with two, either could be the odd one. If a fleet's real spread is
-wider than the prior and the fleet has fewer than 15 robots, normal robots are flagged more
-often than :math:`\alpha`; set the prior (``--fleet-spread``) from the lab's records.
+:math:`\hat\tau^2 = Q_n^2 - \operatorname{med} s_i^2` (:func:`qn_scale`: Rousseeuw and Croux's
+:math:`Q_n`, 50 % breakdown like the MAD but 82 % efficient at the normal instead of 37 %: at
+100 robots its relative sampling sd is ≈ 8 % against the MAD's ≈ 12 %, and since the rule takes
+the larger of prior and estimate, a noisier estimate inflates τ and costs detection).
+With fewer than three robots nothing is judged: with two, either could be the odd one. If a
+fleet's real spread is wider than the prior and the fleet has fewer than 15 robots, normal
+robots are flagged more often than :math:`\alpha`; set the prior (``--fleet-spread``) from the
+lab's records.
 
 Defaults and spread
 -------------------
@@ -70,7 +74,8 @@ DATA_SPREAD_FROM = 15
 MC_CALIBRATION_BELOW = 15
 CALIBRATION_DRAWS = 100_000
 CALIBRATION_SEED = 20261217
-_MAD_TO_SD = 1.4826
+#: Rousseeuw and Croux's consistency factor of :math:`Q_n` at the normal.
+QN_CONSISTENCY = 2.2219
 
 
 class FleetPrior(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -194,13 +199,37 @@ def _calibrated_cached(se: tuple, taus: tuple, family_alpha: float) -> float:
     return calibrated_z(np.array(se, dtype=float), taus, family_alpha)
 
 
+def qn_scale(x: np.ndarray) -> float:
+    r"""Rousseeuw and Croux's :math:`Q_n` scale: a normal sample's sd, robust to half of it.
+
+    .. math::
+
+        Q_n = d_n \cdot 2.2219 \cdot \{|x_i - x_j|;\ i < j\}_{(k)},
+        \qquad k = \binom{h}{2},\ h = \lfloor n/2 \rfloor + 1,
+
+    the k-th smallest pairwise distance, with the small-sample factor
+    :math:`d_n = n / (n + 1.4)` for odd, :math:`n / (n + 3.8)` for even :math:`n` (Croux and
+    Rousseeuw 1992, for :math:`n > 9`; exact enough from the 15 robots it is used at). All
+    :math:`n(n-1)/2` distances are formed: 0.5 M for 1,000 robots, a few milliseconds.
+    """
+    x = np.sort(np.asarray(x, float))
+    n = len(x)
+    if n < 2:
+        return 0.0
+    h = n // 2 + 1
+    k = h * (h - 1) // 2
+    i, j = np.triu_indices(n, 1)
+    kth = float(np.partition(x[j] - x[i], k - 1)[k - 1])
+    d_n = n / (n + 1.4) if n % 2 else n / (n + 3.8)
+    return d_n * QN_CONSISTENCY * kth
+
+
 def spread_used(x: np.ndarray, se: np.ndarray, prior_tau: float) -> tuple[float, str]:
     """τ for the outlier rule: the prior, or from :data:`DATA_SPREAD_FROM` robots the larger of
     the prior and the robust estimate with the measurement variance taken out."""
     if len(x) < DATA_SPREAD_FROM:
         return prior_tau, "prior"
-    mad_sd = _MAD_TO_SD * float(np.median(np.abs(x - np.median(x))))
-    measured = math.sqrt(max(0.0, mad_sd**2 - float(np.median(se**2))))
+    measured = math.sqrt(max(0.0, qn_scale(x) ** 2 - float(np.median(se**2))))
     return (measured, "data") if measured > prior_tau else (prior_tau, "prior")
 
 

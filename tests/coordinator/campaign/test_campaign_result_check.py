@@ -60,6 +60,7 @@ class MalformedRobot:
     def __init__(self, session, keys, good_after: int) -> None:
         self.runs = 0
         self.good_after = good_after
+        self.sends: list[threading.Thread] = []
         self.token = session.liveliness().declare_token(keys.alive("Z"))
         self.publisher = session.declare_publisher(keys.result("Z"))
         self.queryable = session.declare_queryable(keys.cmd("Z"), self._on_cmd)
@@ -74,10 +75,14 @@ class MalformedRobot:
         result = _replace(
             CIRCUIT, robot_id="Z", fleet="check", run_id=cmd.run_id, segments=segments
         )
-        threading.Thread(target=self.publisher.put, args=(bus.encode(result),)).start()
+        send = threading.Thread(target=self.publisher.put, args=(bus.encode(result),))
+        self.sends.append(send)
+        send.start()
 
     def close(self) -> None:
         self.queryable.undeclare()
+        for send in self.sends:  # a put still running holds the publisher ("Already borrowed")
+            send.join(10)
         self.publisher.undeclare()
         self.token.undeclare()
 

@@ -20,6 +20,7 @@ from odocal.coordinator.estimation.fleet import (
     assess_fleet,
     bonferroni_z,
     calibrated_z,
+    qn_scale,
     spread_used,
 )
 from odocal.coordinator.estimation.joint import joint_estimate
@@ -93,6 +94,20 @@ def test_a_wider_spread_than_the_prior_is_measured_from_fifteen_robots() -> None
     assert spread["L"].source == "data"
     lo, hi = spread["L"].ci95
     assert lo < spread["L"].tau_measured_mm < hi
+
+
+def test_qn_is_a_normal_samples_sd_robust_to_outliers_and_less_noisy_than_the_mad() -> None:
+    rng = np.random.default_rng(7)
+    for n in (15, 16, 100, 1000):
+        est = np.array([qn_scale(0.15 * rng.standard_normal(n)) for _ in range(400)])
+        assert np.mean(est) == pytest.approx(0.15, rel=0.03), n  # consistent, small n included
+    x = 0.15 * rng.standard_normal((2000, 100))
+    qn = np.array([qn_scale(row) for row in x])
+    mad = 1.4826 * np.median(np.abs(x - np.median(x, axis=1, keepdims=True)), axis=1)
+    assert np.std(qn) < 0.75 * np.std(mad)  # 82 % against 37 % efficiency: ≈ 0.67
+    spoilt = x[0].copy()
+    spoilt[:30] += 5.0  # 30 % wild values
+    assert qn_scale(spoilt) < 2 * qn_scale(x[0])
 
 
 def test_the_prior_is_an_option() -> None:
