@@ -19,6 +19,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from odocal.agent import zsession
+from odocal.coordinator.campaign.adaptive import AdaptiveWalk
 from odocal.coordinator.campaign.hands_off import HandsOffWalk
 from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
 from odocal.coordinator.campaign.plan import CampaignConfig
@@ -43,6 +44,7 @@ or try a simulated fleet:
 
 
 def config_from_args(args) -> CampaignConfig:
+    from odocal.coordinator.campaign.adaptive_options import config_fields
     from odocal.coordinator.campaign.plan import parse_fleet_spread, parse_tracks
 
     spread = parse_fleet_spread(args.fleet_spread or "")
@@ -64,6 +66,7 @@ def config_from_args(args) -> CampaignConfig:
         fleet_spread_half_wheelbase_mm=spread[1],
         hands_off=args.hands_off,
         station_approach_mm=args.station_approach,
+        **config_fields(args),
     )
 
 
@@ -285,6 +288,8 @@ def _run_fleet(args) -> int:
         )  # fmt: skip
         if config.hands_off:
             HandsOffWalk(runner).install()
+        elif config.adaptive:
+            AdaptiveWalk(runner).install()
         signals.stop = runner.abort
         viz = CampaignRerun(recorder_from_args(args, cid, out_dir, robots=robots))
         viz.attach(fb)

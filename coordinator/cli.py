@@ -16,6 +16,7 @@ from pathlib import Path
 import zenoh
 
 from odocal.agent import zsession
+from odocal.coordinator.campaign import adaptive_options
 from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.recording.sinks import add_rerun_arguments
 from odocal.coordinator.results.export import FORMATS, export
@@ -98,6 +99,7 @@ def _campaign_options(c) -> None:
         "chains every run itself and measures its UMBmarks on the pose target; a person is "
         "asked again only for a run the robot cannot start itself (line or target lost)",
     )
+    adaptive_options.add_arguments(c)
     c.add_argument(
         "--station-approach",
         type=int,

@@ -14,6 +14,9 @@ station (track kind ``station``) and the robot drives from each run to the next 
 ``turn_around`` and ``move`` runs lead from one measured run to the next (run ids in the phase
 of the block they lead into); see :func:`hands_off_plan`.
 
+Adaptive (``CampaignConfig.adaptive``) nothing is planned ahead: the design chooses each run
+(:mod:`~odocal.coordinator.campaign.adaptive`).
+
 Run ids are ``<campaign>.<robot>.<phase>.<procedure>.<direction>.<ordinal>``: stable, so a
 resumed campaign finds the runs it already completed.
 """
@@ -73,6 +76,15 @@ class CampaignConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # hands-off: every run on a station, one placement per robot (see HandsOffPlan)
     hands_off: bool = False
     station_approach_mm: int = 300  # T0 to the UMBmark start S, as printed
+    # adaptive (campaign/adaptive.py): targets on the statistical se, the test's error rate,
+    # robot-seconds budgets, the UMBmark squares' sides the design may choose
+    adaptive: bool = False
+    target_se_radius_mm: float = 0.003
+    target_se_half_wheelbase_mm: float = 0.022
+    adaptive_alpha: float = 0.01
+    adaptive_budget_s: float = 900.0
+    adaptive_post_budget_s: float = 180.0
+    adaptive_sides_mm: tuple[int, ...] = (500, 200)
 
 
 @dataclass(frozen=True)
@@ -227,7 +239,10 @@ def hands_off_plan(cfg: CampaignConfig, campaign_id: str, robot_id: str) -> Hand
 
 
 def campaign_runs(cfg: CampaignConfig, campaign_id: str, robot_id: str) -> list[RunSpec]:
-    """Every run of one robot's campaign: the hands-off chain or the attended phases."""
+    """Every run of one robot's campaign: the hands-off chain or the attended phases; none
+    adaptive (each run is planned when the design chooses it)."""
+    if cfg.adaptive:
+        return []
     if cfg.hands_off:
         return hands_off_plan(cfg, campaign_id, robot_id).runs()
     phases = [p for p in PHASES if p != "post" or cfg.post_calibration]

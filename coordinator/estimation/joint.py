@@ -66,6 +66,7 @@ model it changes nothing measurable (see ``notes/readme-estimators.md``). Interv
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Literal
 
 import numpy as np
@@ -279,6 +280,7 @@ def joint_estimate(
     initial: ArrayLike | None = None,
     scale: Scale = "groups",
     iterations: int = 2,
+    block_scale: Mapping[str, float] | None = None,
 ) -> DimensionEstimate:
     """Weighted nonlinear least squares over (R_l, R_r, L) from a whole campaign.
 
@@ -299,6 +301,12 @@ def joint_estimate(
         the simulator or real robots).
     iterations
         Solves, each with the block covariances re-evaluated at the previous solution.
+    block_scale
+        Variance factors per data type (``circuit``, ``linear``, ``umbmark``,
+        ``line_target``) the stated covariances are multiplied by before anything else, e.g.
+        the fleet's pooled ones (:mod:`odocal.coordinator.estimation.fleet_noise`); with
+        ``scale="model"`` the covariance is then that model's, not re-scaled by this robot's
+        own χ².
 
     Returns
     -------
@@ -312,6 +320,8 @@ def joint_estimate(
     """
     noise = noise or NoiseModel()
     prob = JointProblem(campaign, noise)
+    if block_scale:
+        prob.block_scale = np.array([float(block_scale.get(b.name, 1.0)) for b in prob.blocks])
     p = np.asarray(initial, dtype=float) if initial is not None else _initial(campaign, noise)
     p, nfev = _iterated_gls(prob, p, regroup=scale == "groups", iterations=iterations)
     cov, dof, info = _uncertainty(prob, p, "auto" if scale == "groups" else scale)

@@ -16,6 +16,7 @@ from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
 from odocal.coordinator.estimation.records import PARAM_NAMES
 from odocal.coordinator.estimation.seed import seed_estimate
 from odocal.coordinator.results import hands_off as H
+from odocal.coordinator.results.adaptive import ADAPTIVE_NOTE
 from odocal.coordinator.results.document import (
     applied_dimensions,
     fleet_section,
@@ -119,6 +120,7 @@ class RobotEntry:
             "phases": {"baseline": base_phase, "calibrated": post_phase},
             "tests": robot_tests(base, post, base_phase, post_phase),
             **self._effort(store, cid, runs, notes),
+            **({"adaptive": notes[ADAPTIVE_NOTE]} if ADAPTIVE_NOTE in notes else {}),
         }
 
     def _effort(self, store: Store, cid: str, runs: list[StoredRun], notes: dict) -> dict:

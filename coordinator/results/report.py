@@ -9,6 +9,7 @@ README); output, in one directory:
 ``fig6_linear.png``           linear error over the strip, before/after, per robot
 ``fig7_orientation.png``      UMBmark orientation error, before/after, per robot
 ``fig8_euclidean.png``        UMBmark Euclidean return error, before/after, per robot
+``fig_adaptive_se.png``       adaptive robots only: each one's se against its driving time
 
 Figures use matplotlib's non-interactive Agg backend (no display needed).
 """
@@ -23,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from odocal.coordinator.results import adaptive  # noqa: E402
 from odocal.coordinator.results.fleet_text import fleet_markdown  # noqa: E402
 from odocal.coordinator.results.statistics_text import (  # noqa: E402
     appendix_markdown,
@@ -175,6 +177,7 @@ def _markdown(results: dict) -> str:
     out += _linear_section(robots)
     out += _umbmark_section(robots)
     out += _effort_section(robots)
+    out += adaptive.markdown(results)
     out += _statistics_section(robots, results.get("fleet", {}))
     out += _fleet_section(results.get("fleet", {}))
     out += _appendix_section(robots, results.get("fleet", {}))
@@ -334,6 +337,7 @@ def write_report(results: dict, out_dir: str | Path) -> Path:
         "return error (mm)",
         "UMBmark Euclidean return error",
     )
+    adaptive.figure(results, out / "fig_adaptive_se.png")
     path = out / "report.md"
     path.write_text(_markdown(results))
     return path

@@ -1,0 +1,399 @@
+r"""What an adaptive robot drives next, when it stops, and whether its improvement is shown.
+
+Pure (no bus, no store): :class:`RobotPolicy` is fed the records of the runs the robot drove
+and answers with the next run. The coordinator's walk
+(:mod:`~odocal.coordinator.campaign.adaptive`) drives it over the bus; the benchmark feeds it
+simulated or synthetic runs.
+
+1. **Opening** (:meth:`RobotPolicy.opening`): one circuit CCW and one CW, one linear test, one
+   UMBmark CW and one CCW (one lap of the smallest square): every data type once, CW with CCW,
+   so the three dimensions are identified, every data type's noise is seen on every robot
+   (the fleet pool's check, :mod:`~odocal.coordinator.estimation.fleet_noise`), and each
+   family of the before/after test has a baseline.
+2. **Design** (:meth:`RobotPolicy.next_runs`): the joint estimate at the fleet's noise
+   factors, then the candidates ranked by the truncated, target-scaled A-optimal criterion's
+   reduction per second of driving (:mod:`~odocal.coordinator.estimation.design`), until the
+   model standard errors reach the targets or the budget is spent. The stopping rule uses the
+   model covariance (data-independent but for the estimate it is evaluated at), never this
+   robot's χ²-scaled one: stopping on a noisy standard error selects the runs whose χ² came out
+   small and leaves intervals too short (measured in the benchmark).
+3. **Apply** (the walk), then **post**: the sequential test
+   (:mod:`~odocal.coordinator.estimation.sequential`) against the runs before the change, each
+   post run the kind with the largest expected log-likelihood ratio per second (capped at what
+   each family still needs), until the improvement is shown, shown absent, or the post budget
+   is spent.
+
+Every run before the parameters change is baseline evidence (and estimation data); every run
+after is post evidence only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import msgspec
+import numpy as np
+
+from odocal.coordinator.estimation import design as D
+from odocal.coordinator.estimation import fleet_noise as FN
+from odocal.coordinator.estimation import sequential as SQ
+from odocal.coordinator.estimation.estimate import with_scale_uncertainty
+from odocal.coordinator.estimation.joint import joint_estimate
+from odocal.coordinator.estimation.records import (
+    PARAM_NAMES,
+    DimensionEstimate,
+    NoiseModel,
+    RobotRuns,
+)
+from odocal.coordinator.estimation.seed import seed_estimate
+from odocal.schemas.params import RobotParams
+
+#: A robot whose own χ² of a data type has a p-value below this under the fleet's factor is
+#: not the fleet's: it is re-weighted by its own data (``scale="groups"``).
+MISFIT_P = 1e-3
+
+
+class AdaptiveSettings(msgspec.Struct, frozen=True, kw_only=True):
+    """Targets, error rates, budgets and what may be chosen (README: the defaults' reasons)."""
+
+    target_se_radius_mm: float = 0.003
+    target_se_half_wheelbase_mm: float = 0.022
+    alpha: float = 0.01
+    beta: float = 0.05
+    budget_s: float = 900.0
+    post_budget_s: float = 180.0
+    circuit_mm: float = 500.0
+    strip_mm: float | None = 500.0
+    sides_mm: tuple[float, ...] = (500.0, 200.0)
+    laps: tuple[int, ...] = (1, 2, 4)
+    arc_radius_mm: float = 150.0
+    track_scale_sd: float = 0.001
+    durations: D.DurationModel = D.DurationModel()
+
+    @property
+    def targets(self) -> np.ndarray:
+        return D.target_vector(self.target_se_radius_mm, self.target_se_half_wheelbase_mm)
+
+
+@dataclass
+class DoneRun:
+    """A run the policy was told of: its kind, record, parameters in force, robot seconds."""
+
+    kind: D.RunKind
+    record: RobotRuns
+    in_force: RobotParams
+    seconds: float
+    run_id: str = ""
+    post: bool = False
+
+
+def merge(runs: list[DoneRun]) -> RobotRuns:
+    """One robot's records as one estimator input."""
+    return RobotRuns(
+        circuits=tuple(c for r in runs for c in r.record.circuits),
+        linears=tuple(x for r in runs for x in r.record.linears),
+        umbmarks=tuple(u for r in runs for u in r.record.umbmarks),
+    )
+
+
+def _rounded(xs, digits: int = 6) -> list[float]:
+    return [round(float(x), digits) for x in xs]
+
+
+@dataclass
+class RobotPolicy:
+    """One robot's adaptive campaign (module docstring).
+
+    ``factors`` returns the fleet's pooled noise factors at the moment it is called (later
+    robots start from what earlier ones measured).
+    """
+
+    settings: AdaptiveSettings
+    nominal: RobotParams
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    factors: Callable[[], Mapping[str, FN.Factor]] = dict
+    runs: list[DoneRun] = field(default_factory=list)
+    trace: list[dict] = field(default_factory=list)
+    estimate: DimensionEstimate | None = None
+    stop_reason: str = ""
+    post_stop: str = ""
+    applied: RobotParams | None = None
+    test: SQ.ImprovementTest | None = None
+    own_noise: bool = False
+
+    # --- calibration ---------------------------------------------------------------------
+    def opening(self) -> list[D.RunKind]:
+        s = self.settings
+        side = min(s.sides_mm)
+        kinds = [
+            D.RunKind(procedure="circuit", direction=d, size_mm=s.circuit_mm) for d in ("ccw", "cw")
+        ]
+        if s.strip_mm is not None:
+            kinds.append(D.RunKind(procedure="linear", size_mm=s.strip_mm))
+        kinds += [
+            D.RunKind(procedure="umbmark", direction=d, laps=1, size_mm=side) for d in ("cw", "ccw")
+        ]
+        return kinds
+
+    def opening_left(self) -> list[D.RunKind]:
+        done = [r.kind.key for r in self.runs if not r.post]
+        left = []
+        for k in self.opening():
+            if k.key in done:
+                done.remove(k.key)
+            else:
+                left.append(k)
+        return left
+
+    def driving_s(self, post: bool | None = None) -> float:
+        return sum(r.seconds for r in self.runs if post is None or r.post == post)
+
+    def campaign(self) -> RobotRuns:
+        return merge([r for r in self.runs if not r.post])
+
+    def fleet_values(self) -> dict[str, float]:
+        return FN.values(self.factors())
+
+    def fit(self) -> DimensionEstimate | None:
+        """The joint estimate of the runs so far at the fleet's noise (model covariance)."""
+        camp = self.campaign()
+        if not (camp.circuits or camp.linears):
+            return None
+        fac = self.fleet_values()
+        est = joint_estimate(camp, noise=self.noise, scale="model", block_scale=fac)
+        misfit = FN.robot_misfit(FN.block_fits("", est.info), self.factors())
+        self.own_noise = bool(misfit) and min(misfit.values()) < MISFIT_P
+        if self.own_noise:
+            est = joint_estimate(camp, noise=self.noise, scale="groups", block_scale=fac)
+        return est
+
+    def candidates(self, p: np.ndarray) -> list[tuple[D.RunKind, np.ndarray, float]]:
+        s, fac = self.settings, self.fleet_values()
+        kinds = D.candidate_kinds(
+            circuit_mm=s.circuit_mm, strip_mm=s.strip_mm, sides_mm=s.sides_mm, laps=s.laps
+        )
+        out = []
+        for k in kinds:
+            rec = D.run_record(k, p, self.nominal, arc_radius_mm=s.arc_radius_mm, noise=self.noise)
+            secs = s.durations.seconds(k, s.arc_radius_mm)
+            out.append((k, D.information(rec, p, self.noise, fac), secs))
+        return out
+
+    def next_runs(self) -> list[D.Choice]:
+        """The next run's candidates, best first ([] when the robot stops; why in
+        :attr:`stop_reason`). The opening comes first, as it is."""
+        left = self.opening_left()
+        if left:
+            secs = self.settings.durations.seconds(left[0], self.settings.arc_radius_mm)
+            return [
+                D.Choice(
+                    kind=left[0],
+                    gain=math.nan,
+                    seconds=secs,
+                    rate=math.nan,
+                    se_after=(math.nan,) * 3,
+                    criterion_after=math.nan,
+                )
+            ]
+        est = self.estimate
+        if est is None:
+            self.stop_reason = "no estimate from the opening"
+            return []
+        s = self.settings
+        if D.met(est.cov, s.targets):
+            self.stop_reason = "targets met"
+            return []
+        spent = self.driving_s(post=False)
+        p = np.asarray(est.values)
+        info = D.information(self.campaign(), p, self.noise, self.fleet_values())
+        ranked = [
+            c
+            for c in D.rank(info, self.candidates(p), s.targets)
+            if spent + c.seconds <= s.budget_s and c.gain > 0
+        ]
+        if not ranked:
+            self.stop_reason = f"budget spent ({spent:.0f} of {s.budget_s:.0f} s)"
+        return ranked
+
+    def add(
+        self,
+        kind: D.RunKind,
+        record: RobotRuns,
+        in_force: RobotParams,
+        seconds: float,
+        run_id: str = "",
+        why: D.Choice | None = None,
+    ) -> dict:
+        """A run before the parameters change (estimation data and baseline evidence)."""
+        self.runs.append(DoneRun(kind, record, in_force, float(seconds), run_id))
+        self.estimate = self.fit()
+        entry = self._entry(kind, seconds, run_id, "calibration")
+        if why is not None and math.isfinite(why.gain):
+            entry |= {
+                "why": "design",
+                "expected_gain": why.gain,
+                "gain_per_s": why.rate,
+                "predicted_se_mm": _rounded(why.se_after, 7),
+            }
+        else:
+            entry["why"] = "opening"
+        if self.estimate is not None:
+            entry |= {
+                "se_mm": _rounded(self.estimate.se, 7),
+                "values_mm": _rounded(self.estimate.values),
+            }
+        self.trace.append(entry)
+        return entry
+
+    def _entry(self, kind: D.RunKind, seconds: float, run_id: str, phase: str) -> dict:
+        return {
+            "run_id": run_id,
+            "phase": phase,
+            "kind": kind.key,
+            "procedure": kind.procedure,
+            "direction": kind.direction,
+            "laps": kind.laps,
+            "size_mm": kind.size_mm,
+            "seconds": float(seconds),
+            "driving_s": self.driving_s(),
+        }
+
+    def estimates(self) -> dict[str, DimensionEstimate]:
+        """What is stored and applied: ``joint`` (the applied one, with the print's scale
+        term) and ``seed`` (circuits) for comparison."""
+        out: dict[str, DimensionEstimate] = {}
+        camp = self.campaign()
+        if self.estimate is not None:
+            info = {**self.estimate.info, "fleet_noise_own": float(self.own_noise)}
+            info |= {f"fleet_factor_{g}": v for g, v in self.fleet_values().items()}
+            est = msgspec.structs.replace(self.estimate, info=info)
+            out["joint"] = with_scale_uncertainty(est, self.settings.track_scale_sd)
+        if len(camp.circuits) >= 2:
+            seed = seed_estimate(camp.circuits, path_factor=self.noise.path_factor).estimate
+            out["seed"] = with_scale_uncertainty(seed, self.settings.track_scale_sd)
+        return out
+
+    # --- before/after --------------------------------------------------------------------
+    def start_post(self, applied: RobotParams) -> SQ.ImprovementTest:
+        """The parameters changed: the sequential test's references from every run before."""
+        assert self.estimate is not None, "start_post before any estimate"
+        self.applied = applied
+        p, fac = np.asarray(self.estimate.values), self.fleet_values()
+        baseline: dict[tuple[str, str], list[np.ndarray]] = {}
+        for r in self.runs:
+            y, _ = SQ.whitened_error(r.record, r.in_force.dimensions(), p, self.noise, fac)
+            for fam, idx in SQ.components(r.kind).items():
+                baseline.setdefault((r.kind.key, fam), []).append(y[idx])
+        self.test = SQ.ImprovementTest(baseline, alpha=self.settings.alpha, beta=self.settings.beta)
+        return self.test
+
+    def alternative(self, kind: D.RunKind) -> dict[str, float]:
+        r"""λ₁ per family of a post run of ``kind``: :math:`\operatorname{tr}(J_F C J_F^T)`, the
+        systematic error the estimate's own covariance C leaves (expected record)."""
+        assert self.estimate is not None and self.applied is not None
+        s, p = self.settings, np.asarray(self.estimate.values)
+        rec = D.run_record(kind, p, self.applied, arc_radius_mm=s.arc_radius_mm, noise=self.noise)
+        _, jac = SQ.whitened_error(
+            rec, self.applied.dimensions(), p, self.noise, self.fleet_values()
+        )
+        c = np.asarray(self.estimate.cov)
+        return {
+            f: float(np.trace(jac[idx] @ c @ jac[idx].T)) for f, idx in SQ.components(kind).items()
+        }
+
+    def next_posts(self) -> list[D.Choice]:
+        """The next post run's candidates, best first: the kinds with a baseline, valued by the
+        expected log-likelihood ratio they add (capped per family) per second."""
+        test = self.test
+        assert test is not None, "next_posts before start_post"
+        if test.decision != "undecided":
+            self.post_stop = f"test: {test.decision}"
+            return []
+        spent, s = self.driving_s(post=True), self.settings
+        kinds = {r.kind.key: r.kind for r in self.runs if not r.post}
+        out = []
+        for kind in kinds.values():
+            lam1 = self.alternative(kind)
+            comps = SQ.components(kind)
+            value = sum(test.value(kind.key, f, len(comps[f]), lam1[f]) for f in comps)
+            secs = s.durations.seconds(kind, s.arc_radius_mm)
+            if value > 0 and spent + secs <= s.post_budget_s:
+                out.append(
+                    D.Choice(
+                        kind=kind,
+                        gain=value,
+                        seconds=secs,
+                        rate=value / secs,
+                        se_after=(math.nan,) * 3,
+                        criterion_after=math.nan,
+                    )
+                )
+        out.sort(key=lambda c: (-c.rate, c.seconds))
+        if not out:
+            self.post_stop = f"post budget spent ({spent:.0f} s) or no kind can show it"
+        return out
+
+    def add_post(
+        self,
+        kind: D.RunKind,
+        record: RobotRuns,
+        in_force: RobotParams,
+        seconds: float,
+        run_id: str = "",
+        why: D.Choice | None = None,
+    ) -> dict:
+        """A run after the change: post evidence only."""
+        test = self.test
+        assert test is not None and self.estimate is not None
+        lam1 = self.alternative(kind)  # fixed before the run's data are looked at
+        self.runs.append(DoneRun(kind, record, in_force, float(seconds), run_id, post=True))
+        p, fac = np.asarray(self.estimate.values), self.fleet_values()
+        y, _ = SQ.whitened_error(record, in_force.dimensions(), p, self.noise, fac)
+        steps = {}
+        for fam, idx in SQ.components(kind).items():
+            st = test.update(kind.key, fam, y[idx], lam1[fam])
+            if st is not None:
+                steps[fam] = {
+                    "z": st.z,
+                    "lam1": st.lam1,
+                    "lam_low": st.lam_low,
+                    "log_lr": st.log_lr,
+                    "log_e": st.log_e,
+                    "decision": st.decision,
+                }
+        entry = self._entry(kind, seconds, run_id, "post")
+        entry |= {"why": "sequential test", "decision": test.decision, "families": steps}
+        if why is not None:
+            entry |= {"expected_log_e": why.gain, "log_e_per_s": why.rate}
+        self.trace.append(entry)
+        return entry
+
+    # --- the record --------------------------------------------------------------------------
+    def summary(self) -> dict:
+        """results.json's ``adaptive`` section of the robot (README)."""
+        s = self.settings
+        est = self.estimate
+        return {
+            "criterion": "A-optimal on the target-scaled parameters, truncated at the targets,"
+            " per second of driving (estimation/design.py)",
+            "targets_se_mm": {
+                "radius": s.target_se_radius_mm,
+                "half_wheelbase": s.target_se_half_wheelbase_mm,
+            },
+            "budget_s": {"calibration": s.budget_s, "post": s.post_budget_s},
+            "stop": self.stop_reason,
+            "post_stop": self.post_stop,
+            "driving_s": {
+                "calibration": self.driving_s(False),
+                "post": self.driving_s(True),
+                "total": self.driving_s(),
+            },
+            "se_mm": dict(zip(PARAM_NAMES, _rounded(est.se, 7), strict=True)) if est else None,
+            "targets_met": bool(est is not None and D.met(est.cov, s.targets)),
+            "fleet_noise": {g: msgspec.to_builtins(f) for g, f in self.factors().items()},
+            "own_noise": self.own_noise,
+            "runs": self.trace,
+            "improvement": self.test.summary() if self.test is not None else None,
+        }
