@@ -12,10 +12,12 @@ the store when it is chosen (run ids as the fixed protocol's: circuits in phase
 its kind, and the robot's record (:data:`~odocal.coordinator.results.adaptive.ADAPTIVE_NOTE`)
 rewritten after it.
 
-The fleet's noise factors (:mod:`~odocal.coordinator.estimation.fleet_noise`) are pooled here:
-a robot's fit joins the pool when its estimate is stored, and every later design decision and
-estimate of every robot uses the pool as it is then. With limited tracks a robot takes the best
-candidate whose track is free (``fallback`` in its record says when that was not the best).
+The fleet's noise (:mod:`~odocal.coordinator.estimation.fleet_noise`) is pooled here: a
+robot's fit joins the pool when its estimate is stored (note
+:data:`~odocal.coordinator.results.adaptive.FLEET_NOISE_NOTE`, so a resume has it), and every
+later design decision and estimate of every robot uses the pool as it is then. With limited
+tracks a robot takes the best candidate whose track is free (``fallback`` in its record says
+when that was not the best).
 
 A resumed campaign replays each robot's completed runs into a new policy (in the order they
 ended), skips runs planned but not completed (the design chooses again), and goes on.
@@ -26,6 +28,8 @@ from __future__ import annotations
 import logging
 import threading
 
+import msgspec
+
 from odocal.coordinator.campaign.adaptive_policy import AdaptiveSettings, RobotPolicy
 from odocal.coordinator.campaign.plan import TRACK_OF, RunSpec
 from odocal.coordinator.campaign.runner import CampaignRunner, RobotFailed
@@ -33,7 +37,7 @@ from odocal.coordinator.estimation import design as D
 from odocal.coordinator.estimation import fleet_noise as FN
 from odocal.coordinator.estimation.inputs import circuit_run, linear_run, umbmark_run
 from odocal.coordinator.estimation.records import RobotRuns
-from odocal.coordinator.results.adaptive import ADAPTIVE_NOTE
+from odocal.coordinator.results.adaptive import ADAPTIVE_NOTE, FLEET_NOISE_NOTE
 from odocal.schemas import bus
 from odocal.schemas.params import RobotParams
 
@@ -79,18 +83,34 @@ class AdaptiveWalk:
         self.settings = settings or settings_of(runner)
         self.lock = threading.Lock()
         self.fits: list[FN.BlockFit] = []
-        for rid in runner.robots:  # a resumed campaign's robots already estimated
-            joint = runner.store.estimates(runner.cid, rid).get("joint")
-            if joint:
-                self.fits += FN.block_fits(rid, joint.get("info") or {})
+        self.residuals: list[FN.UmbmarkResidual] = []
+        self._pooled: FN.FleetNoise | None = None
+        for rid in runner.robots:  # a resumed campaign's robots that taught the fleet already
+            note = runner.store.notes(runner.cid, rid).get(FLEET_NOISE_NOTE)
+            if note:
+                self.fits += msgspec.convert(note["fits"], list[FN.BlockFit])
+                self.residuals += msgspec.convert(note["umbmark"], list[FN.UmbmarkResidual])
 
     def install(self) -> AdaptiveWalk:
         self.r.walk = self.walk
         return self
 
-    def factors(self) -> dict[str, FN.Factor]:
+    def fleet(self) -> FN.FleetNoise:
+        """The fleet's noise as pooled so far (refitted when a robot joined the pool)."""
         with self.lock:
-            return FN.pooled(self.fits)
+            if self._pooled is None:
+                self._pooled = FN.pooled(self.fits, self.residuals)
+            return self._pooled
+
+    def teach(self, rid: str, policy: RobotPolicy) -> None:
+        """Add a robot's final fit to the pool (and to the store, for a resume)."""
+        fits, res = policy.contribution(rid)
+        body = {"fits": msgspec.to_builtins(fits), "umbmark": msgspec.to_builtins(res)}
+        self.r.store.put_note(self.r.cid, rid, FLEET_NOISE_NOTE, body)
+        with self.lock:
+            self.fits += fits
+            self.residuals += res
+            self._pooled = None
 
     # --- one robot ---------------------------------------------------------------------------
     def walk(self, rid: str) -> None:
@@ -98,7 +118,7 @@ class AdaptiveWalk:
         nominal = r.in_force(rid)
         if nominal is None:
             raise RobotFailed("parameters in force unknown (no info reply)")
-        policy = RobotPolicy(self.settings, nominal, factors=self.factors)
+        policy = RobotPolicy(self.settings, nominal, fleet=self.fleet)
         applied = self._replay(rid, policy)
         r.set_status(rid, "calibration")
         if applied is None:
@@ -108,8 +128,7 @@ class AdaptiveWalk:
                 raise RobotFailed(f"no estimate: {policy.stop_reason}")
             r.set_status(rid, "estimate")
             estimates = r.estimate(rid, lambda _camp: policy.estimates())
-            with self.lock:
-                self.fits += FN.block_fits(rid, (estimates.get("joint") or {}).get("info") or {})
+            self.teach(rid, policy)
             r.set_status(rid, "apply")
             applied = r.apply(rid, estimates)
         if policy.test is None:

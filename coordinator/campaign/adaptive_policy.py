@@ -30,7 +30,7 @@ after is post evidence only.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import msgspec
@@ -106,14 +106,16 @@ def _rounded(xs, digits: int = 6) -> list[float]:
 class RobotPolicy:
     """One robot's adaptive campaign (module docstring).
 
-    ``factors`` returns the fleet's pooled noise factors at the moment it is called (later
-    robots start from what earlier ones measured).
+    ``fleet`` returns the fleet's pooled noise at the moment it is called (later robots start
+    from what earlier ones measured); ``stated`` is the model it refines. The post phase
+    keeps the model it started with (:attr:`post_model`): the test's references and its post
+    runs are whitened alike.
     """
 
     settings: AdaptiveSettings
     nominal: RobotParams
-    noise: NoiseModel = field(default_factory=NoiseModel)
-    factors: Callable[[], Mapping[str, FN.Factor]] = dict
+    stated: NoiseModel = field(default_factory=NoiseModel)
+    fleet: Callable[[], FN.FleetNoise] = FN.FleetNoise
     runs: list[DoneRun] = field(default_factory=list)
     trace: list[dict] = field(default_factory=list)
     estimate: DimensionEstimate | None = None
@@ -122,6 +124,10 @@ class RobotPolicy:
     applied: RobotParams | None = None
     test: SQ.ImprovementTest | None = None
     own_noise: bool = False
+    #: the noise model and block scales of :attr:`estimate` (the fleet's, or this robot's own
+    #: re-weighting when its data do not fit the fleet's)
+    model: tuple[NoiseModel, dict[str, float]] | None = None
+    post_model: tuple[NoiseModel, dict[str, float]] | None = None
 
     # --- calibration ---------------------------------------------------------------------
     def opening(self) -> list[D.RunKind]:
@@ -153,32 +159,42 @@ class RobotPolicy:
     def campaign(self) -> RobotRuns:
         return merge([r for r in self.runs if not r.post])
 
-    def fleet_values(self) -> dict[str, float]:
-        return FN.values(self.factors())
+    def current_model(self) -> tuple[NoiseModel, dict[str, float]]:
+        """(noise model, block scales) now: the estimate's, else the fleet's."""
+        if self.model is not None:
+            return self.model
+        fleet = self.fleet()
+        return fleet.model(self.stated), fleet.block_scale()
 
     def fit(self) -> DimensionEstimate | None:
-        """The joint estimate of the runs so far at the fleet's noise (model covariance)."""
+        """The joint estimate of the runs so far at the fleet's noise (model covariance);
+        sets :attr:`model`."""
         camp = self.campaign()
         if not (camp.circuits or camp.linears):
             return None
-        fac = self.fleet_values()
-        est = joint_estimate(camp, noise=self.noise, scale="model", block_scale=fac)
-        misfit = FN.robot_misfit(FN.block_fits("", est.info), self.factors())
+        fleet = self.fleet()
+        noise, scale = fleet.model(self.stated), fleet.block_scale()
+        est = joint_estimate(camp, noise=noise, scale="model", block_scale=scale)
+        misfit = FN.robot_misfit(FN.block_fits("", est.info), fleet)
         self.own_noise = bool(misfit) and min(misfit.values()) < MISFIT_P
         if self.own_noise:
-            est = joint_estimate(camp, noise=self.noise, scale="groups", block_scale=fac)
+            est = joint_estimate(camp, noise=noise, scale="groups", block_scale=scale)
+            f = est.info.get("cov_scale", 1.0)
+            names = [k[len("scale_") :] for k in est.info if k.startswith("scale_")]
+            scale = {g: est.info[f"scale_{g}"] * f for g in names}
+        self.model = (noise, scale)
         return est
 
     def candidates(self, p: np.ndarray) -> list[tuple[D.RunKind, np.ndarray, float]]:
-        s, fac = self.settings, self.fleet_values()
+        s, (noise, fac) = self.settings, self.current_model()
         kinds = D.candidate_kinds(
             circuit_mm=s.circuit_mm, strip_mm=s.strip_mm, sides_mm=s.sides_mm, laps=s.laps
         )
         out = []
         for k in kinds:
-            rec = D.run_record(k, p, self.nominal, arc_radius_mm=s.arc_radius_mm, noise=self.noise)
+            rec = D.run_record(k, p, self.nominal, arc_radius_mm=s.arc_radius_mm, noise=noise)
             secs = s.durations.seconds(k, s.arc_radius_mm)
-            out.append((k, D.information(rec, p, self.noise, fac), secs))
+            out.append((k, D.information(rec, p, noise, fac), secs))
         return out
 
     def next_runs(self) -> list[D.Choice]:
@@ -207,14 +223,13 @@ class RobotPolicy:
             return []
         spent = self.driving_s(post=False)
         p = np.asarray(est.values)
-        info = D.information(self.campaign(), p, self.noise, self.fleet_values())
-        ranked = [
-            c
-            for c in D.rank(info, self.candidates(p), s.targets)
-            if spent + c.seconds <= s.budget_s and c.gain > 0
-        ]
+        info = D.information(self.campaign(), p, *self.current_model())
+        every = D.rank(info, self.candidates(p), s.targets)
+        ranked = [c for c in every if spent + c.seconds <= s.budget_s and c.gain > 0]
         if not ranked:
-            self.stop_reason = f"budget spent ({spent:.0f} of {s.budget_s:.0f} s)"
+            phi = D.criterion(D.covariance(info), s.targets)
+            why = "budget spent" if any(c.gain > 0 for c in every) else "no run would help"
+            self.stop_reason = f"{why} ({spent:.0f} of {s.budget_s:.0f} s, criterion {phi:.3g})"
         return ranked
 
     def add(
@@ -267,11 +282,11 @@ class RobotPolicy:
         camp = self.campaign()
         if self.estimate is not None:
             info = {**self.estimate.info, "fleet_noise_own": float(self.own_noise)}
-            info |= {f"fleet_factor_{g}": v for g, v in self.fleet_values().items()}
+            info |= {f"block_scale_{g}": v for g, v in self.current_model()[1].items()}
             est = msgspec.structs.replace(self.estimate, info=info)
             out["joint"] = with_scale_uncertainty(est, self.settings.track_scale_sd)
         if len(camp.circuits) >= 2:
-            seed = seed_estimate(camp.circuits, path_factor=self.noise.path_factor).estimate
+            seed = seed_estimate(camp.circuits).estimate
             out["seed"] = with_scale_uncertainty(seed, self.settings.track_scale_sd)
         return out
 
@@ -280,24 +295,38 @@ class RobotPolicy:
         """The parameters changed: the sequential test's references from every run before."""
         assert self.estimate is not None, "start_post before any estimate"
         self.applied = applied
-        p, fac = np.asarray(self.estimate.values), self.fleet_values()
+        p = np.asarray(self.estimate.values)
+        self.post_model = noise, fac = self.current_model()
         baseline: dict[tuple[str, str], list[np.ndarray]] = {}
         for r in self.runs:
-            y, _ = SQ.whitened_error(r.record, r.in_force.dimensions(), p, self.noise, fac)
+            y, _ = SQ.whitened_error(r.record, r.in_force.dimensions(), p, noise, fac)
             for fam, idx in SQ.components(r.kind).items():
                 baseline.setdefault((r.kind.key, fam), []).append(y[idx])
-        self.test = SQ.ImprovementTest(baseline, alpha=self.settings.alpha, beta=self.settings.beta)
+        s = self.settings
+        self.test = SQ.ImprovementTest(
+            baseline, alpha=s.alpha, beta=s.beta, inflation=self.inflation()
+        )
         return self.test
+
+    def inflation(self) -> dict[str, float]:
+        """Per kind this robot drove, max(1, χ²/ν) of its data type in the robot's own fit at
+        the model it used: how much noisier its runs look than that model says."""
+        info = self.estimate.info if self.estimate is not None else {}
+        out = {}
+        for r in self.runs:
+            g = r.kind.data_type
+            chi2, dof = info.get(f"chi2_{g}"), info.get(f"dof_{g}")
+            out[r.kind.key] = max(1.0, chi2 / dof) if chi2 is not None and dof else 1.0
+        return out
 
     def alternative(self, kind: D.RunKind) -> dict[str, float]:
         r"""λ₁ per family of a post run of ``kind``: :math:`\operatorname{tr}(J_F C J_F^T)`, the
         systematic error the estimate's own covariance C leaves (expected record)."""
         assert self.estimate is not None and self.applied is not None
         s, p = self.settings, np.asarray(self.estimate.values)
-        rec = D.run_record(kind, p, self.applied, arc_radius_mm=s.arc_radius_mm, noise=self.noise)
-        _, jac = SQ.whitened_error(
-            rec, self.applied.dimensions(), p, self.noise, self.fleet_values()
-        )
+        noise, fac = self.post_model or self.current_model()
+        rec = D.run_record(kind, p, self.applied, arc_radius_mm=s.arc_radius_mm, noise=noise)
+        _, jac = SQ.whitened_error(rec, self.applied.dimensions(), p, noise, fac)
         c = np.asarray(self.estimate.cov)
         return {
             f: float(np.trace(jac[idx] @ c @ jac[idx].T)) for f, idx in SQ.components(kind).items()
@@ -349,8 +378,9 @@ class RobotPolicy:
         assert test is not None and self.estimate is not None
         lam1 = self.alternative(kind)  # fixed before the run's data are looked at
         self.runs.append(DoneRun(kind, record, in_force, float(seconds), run_id, post=True))
-        p, fac = np.asarray(self.estimate.values), self.fleet_values()
-        y, _ = SQ.whitened_error(record, in_force.dimensions(), p, self.noise, fac)
+        p = np.asarray(self.estimate.values)
+        noise, fac = self.post_model or self.current_model()
+        y, _ = SQ.whitened_error(record, in_force.dimensions(), p, noise, fac)
         steps = {}
         for fam, idx in SQ.components(kind).items():
             st = test.update(kind.key, fam, y[idx], lam1[fam])
@@ -371,6 +401,28 @@ class RobotPolicy:
         return entry
 
     # --- the record --------------------------------------------------------------------------
+    def contribution(self, robot: str) -> tuple[list[FN.BlockFit], list[FN.UmbmarkResidual]]:
+        """What this robot adds to the fleet's pool once its estimate is final."""
+        est = self.estimate
+        if est is None or self.own_noise:  # a robot that is not the fleet's does not teach it
+            return [], []
+        noise, _ = self.current_model()
+        n = int(sum(est.info.get(f"n_{g}", 0.0) for g in ("circuit", "linear", "umbmark")))
+        res = FN.umbmark_residuals(robot, self.campaign(), est.values, n, noise)
+        fits = [f for f in FN.block_fits(robot, est.info) if f.data_type in FN.FACTOR_TYPES]
+        return fits, res
+
+    def _model_summary(self) -> dict:
+        noise, scale = self.current_model()
+        return {
+            "block_scale": scale,
+            "umbmark": {
+                "process_scale": noise.slip_var_per_mm / self.stated.slip_var_per_mm,
+                "position_sd_mm": noise.ruler_sd_mm,
+                "heading_sd_deg": math.degrees(noise.angle_gauge_sd_rad),
+            },
+        }
+
     def summary(self) -> dict:
         """results.json's ``adaptive`` section of the robot (README)."""
         s = self.settings
@@ -392,7 +444,7 @@ class RobotPolicy:
             },
             "se_mm": dict(zip(PARAM_NAMES, _rounded(est.se, 7), strict=True)) if est else None,
             "targets_met": bool(est is not None and D.met(est.cov, s.targets)),
-            "fleet_noise": {g: msgspec.to_builtins(f) for g, f in self.factors().items()},
+            "fleet_noise": self._model_summary(),
             "own_noise": self.own_noise,
             "runs": self.trace,
             "improvement": self.test.summary() if self.test is not None else None,

@@ -1,24 +1,49 @@
-r"""The fleet's noise: run-to-run variance factors pooled over the robots calibrated so far.
+r"""The fleet's noise: run-to-run variances pooled over the robots calibrated so far.
 
-Every robot's joint fit says how well the stated noise model fits each data type g (circuit,
-linear, UMBmark): :math:`\chi^2_g` at the stated model with :math:`\nu_g = n_g(1 - 3/N)`
-degrees of freedom (``chi2_stated_<g>``, ``dof_<g>`` in the estimate's ``info``,
-:func:`odocal.coordinator.estimation.joint.joint_estimate`). The robots share the noise (the
-same tracks, the same motors and tyres, the same ruler), so the variance factor of g is pooled:
+The robots share their noise (the same tracks, motors and tyres, the same ruler and the same
+person placing them), so what each robot's fit says of it is pooled, and a later robot starts
+from what the earlier ones measured. Each robot keeps its own dimensions: only the noise is
+shared.
+
+Circuit and linear runs: a variance factor
+------------------------------------------
+Every robot's joint fit gives, per data type g, :math:`\chi^2_g` at the model it was fitted
+with and :math:`\nu_g = n_g(1 - 3/N)` degrees of freedom (``chi2_stated_<g>``, ``dof_<g>`` in
+the estimate's ``info``). The factor is
 
 .. math::
 
     \hat f_g = \frac{\nu_0 + \sum_r \chi^2_{g,r}}{\nu_0 + \sum_r \nu_{g,r}},
 
 the stated model counting as :math:`\nu_0` degrees of freedom of prior evidence (the mean of a
-scaled inverse-χ² posterior; with no robot yet :math:`\hat f_g = 1`). Each robot keeps its own
-dimensions: only the noise is shared. A later robot's design and intervals use
-:math:`\hat f_g` with its :math:`\nu_0 + \sum \nu` degrees of freedom instead of its own few
-residuals' χ² — the ``scale="groups"`` rule's :math:`\max(1, \chi^2_g/n_g)` from a handful of
-runs is noisy, floored at 1 (conservative) and, used to decide when to stop, would stop a
-robot preferentially when its χ² happened to be small (an interval too short exactly then).
-A robot whose own data do not fit the pooled factor (:func:`robot_misfit`) is flagged and
-falls back to its own re-weighting.
+scaled inverse-χ² posterior; with no robot yet :math:`\hat f_g = 1`).
+
+UMBmark runs: the variance components
+-------------------------------------
+A factor cannot describe UMBmark noise: part of it grows with the path (slip on the sides and
+turns, scrub at every turn: the propagated process covariance :math:`P_i`), part does not (the
+ruler, the gauge, and where the person put the robot down: a start 2 mm and 1° off the mark is
+a per-run error of the measured end pose, which the stated model does not have). So each run's
+residual at its robot's estimate, :math:`r_i` (scaled by :math:`1/\sqrt{1 - 3/N}` for the
+robot's fitted parameters), is modelled as
+
+.. math::
+
+    r_i \sim N(0,\; s P_i + \operatorname{diag}(\rho^2, \rho^2, \gamma^2)),
+
+and (s, ρ, γ) — the process scale, the per-run position and heading error — are fitted by
+maximum likelihood over the fleet's runs, with the stated values (1, ruler, gauge) as an
+inverse-χ² prior of :math:`\nu_0` runs' weight each. Runs of different sides and laps separate
+the two parts: with only one design they trade off, and the prior holds them.
+
+What it changes
+---------------
+A later robot's design and intervals use the fleet's model instead of its own few residuals'
+χ² — the ``scale="groups"`` rule's :math:`\max(1, \chi^2_g/n_g)` from a handful of runs is
+noisy, floored at 1 (conservative) and, used to decide when to stop, would stop a robot
+preferentially when its χ² happened to be small (an interval too short exactly then). A robot
+whose own data do not fit the fleet's model (:func:`robot_misfit`) is flagged and falls back to
+its own re-weighting.
 
 The print-scale term (``--track-scale-sd``) is shared by construction: one print serves the
 fleet, so its scale error is one draw for every robot — a bias common to the fleet, not noise
@@ -30,19 +55,26 @@ to the statistical part.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 import msgspec
-from scipy import stats
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy import optimize, stats
+
+from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation.joint_umbmark import UmbmarkBlock
+from odocal.coordinator.estimation.records import NoiseModel, RobotRuns
 
 #: Data types whose variance factor is pooled (the joint estimator's blocks).
-DATA_TYPES = ("circuit", "linear", "umbmark")
-#: Degrees of freedom the stated model counts as (prior evidence): about two robots' openings.
+FACTOR_TYPES = ("circuit", "linear")
+#: Degrees of freedom (factors) and runs (UMBmark components) the stated model counts as.
 PRIOR_DOF = 20.0
+PRIOR_RUNS = 3.0
 
 
 class BlockFit(msgspec.Struct, frozen=True, kw_only=True):
-    """One robot's fit of one data type: χ² at the stated model and its degrees of freedom."""
+    """One robot's fit of one data type: χ² at the model it was fitted with, its dof."""
 
     robot: str
     data_type: str
@@ -58,24 +90,68 @@ class Factor(msgspec.Struct, frozen=True, kw_only=True):
     robots: int
 
 
+class UmbmarkResidual(msgspec.Struct, frozen=True, kw_only=True):
+    """One UMBmark run's residual at its robot's estimate (mm, mm, rad; leverage-scaled) and
+    its process covariance there (3 × 3, row-major)."""
+
+    robot: str
+    residual: tuple[float, float, float]
+    process: tuple[float, ...]
+
+
+class UmbmarkNoise(msgspec.Struct, frozen=True, kw_only=True):
+    """The fleet's UMBmark noise: process scale s, per-run position sd ρ (mm) and heading sd γ
+    (rad), from ``runs`` runs of ``robots`` robots."""
+
+    process_scale: float = 1.0
+    position_sd_mm: float = NoiseModel().ruler_sd_mm
+    heading_sd_rad: float = NoiseModel().angle_gauge_sd_rad
+    runs: int = 0
+    robots: int = 0
+
+
+class FleetNoise(msgspec.Struct, frozen=True, kw_only=True):
+    """Everything a robot takes from the fleet: the factors and the UMBmark components."""
+
+    factors: dict[str, Factor] = {}
+    umbmark: UmbmarkNoise = UmbmarkNoise()
+
+    def model(self, stated: NoiseModel | None = None) -> NoiseModel:
+        """The stated model with the fleet's UMBmark components in it."""
+        nz, u = stated or NoiseModel(), self.umbmark
+        s = u.process_scale
+        return msgspec.structs.replace(
+            nz,
+            slip_var_per_mm=nz.slip_var_per_mm * s,
+            spot_turn_slip_var_per_mm=nz.spot_turn_slip_var_per_mm * s,
+            spot_turn_heading_sd_rad=nz.spot_turn_heading_sd_rad * math.sqrt(s),
+            ruler_sd_mm=u.position_sd_mm,
+            angle_gauge_sd_rad=u.heading_sd_rad,
+        )
+
+    def block_scale(self) -> dict[str, float]:
+        """The joint estimator's ``block_scale``: circuit and linear factors (UMBmark 1: its
+        components are in :meth:`model`)."""
+        return {g: f.value for g, f in self.factors.items()}
+
+
 def block_fits(robot: str, info: Mapping[str, float]) -> list[BlockFit]:
-    """The data types a robot's joint estimate ``info`` has, as :class:`BlockFit` s."""
+    """The circuit and linear fits a robot's joint estimate ``info`` has."""
     out = []
-    for g in DATA_TYPES:
+    for g in (*FACTOR_TYPES, "umbmark"):
         chi2, dof = info.get(f"chi2_stated_{g}"), info.get(f"dof_{g}")
         if chi2 is not None and dof is not None and dof > 0 and math.isfinite(chi2):
             out.append(BlockFit(robot=robot, data_type=g, chi2=float(chi2), dof=float(dof)))
     return out
 
 
-def pooled(fits: Iterable[BlockFit], prior_dof: float = PRIOR_DOF) -> dict[str, Factor]:
-    """:math:`\\hat f_g` for every data type (module docstring); 1 with no robot."""
+def pooled_factors(fits: Iterable[BlockFit], prior_dof: float = PRIOR_DOF) -> dict[str, Factor]:
+    r""":math:`\hat f_g` for the circuit and linear data types; 1 with no robot."""
     fits = list(fits)
     out = {}
-    for g in DATA_TYPES:
+    for g in FACTOR_TYPES:
         mine = [f for f in fits if f.data_type == g]
-        chi2 = sum(f.chi2 for f in mine)
-        dof = sum(f.dof for f in mine)
+        chi2, dof = sum(f.chi2 for f in mine), sum(f.dof for f in mine)
         out[g] = Factor(
             value=(prior_dof + chi2) / (prior_dof + dof),
             dof=prior_dof + dof,
@@ -84,22 +160,78 @@ def pooled(fits: Iterable[BlockFit], prior_dof: float = PRIOR_DOF) -> dict[str, 
     return out
 
 
-def values(factors: Mapping[str, Factor]) -> dict[str, float]:
-    """``{data type: factor}``, what the estimators take."""
-    return {g: f.value for g, f in factors.items()}
+def umbmark_residuals(
+    robot: str, campaign: RobotRuns, p: ArrayLike, n_residuals: int, noise: NoiseModel
+) -> list[UmbmarkResidual]:
+    """The ruler UMBmark runs of ``campaign`` at the robot's estimate ``p``; ``n_residuals``
+    the robot's total (for the leverage scale :math:`1/\\sqrt{1 - 3/N}`)."""
+    block = UmbmarkBlock(RobotRuns(umbmarks=campaign.umbmarks), noise)
+    if not block.n:
+        return []
+    pp = np.asarray(p, dtype=float)
+    res = block.residuals(pp[None])[0] / math.sqrt(max(1e-6, 1 - 3 / max(n_residuals, 4)))
+    runs = [r for r in campaign.umbmarks if r.legs is None]
+    return [
+        UmbmarkResidual(
+            robot=robot,
+            residual=tuple(float(v) for v in r),  # type: ignore[arg-type]
+            process=tuple(
+                float(v) for v in umbmark.end_pose_covariance(pp, run, block.process).ravel()
+            ),
+        )
+        for r, run in zip(res, runs, strict=True)
+    ]
 
 
-def robot_misfit(fits: Iterable[BlockFit], factors: Mapping[str, Factor]) -> dict[str, float]:
-    r"""Per data type, the p-value of the robot's own χ² under the pooled factor,
-    :math:`P(\chi^2_\nu > \chi^2_g / \hat f_g)` (two-sided: twice the smaller tail); small
-    means this robot's noise is not the fleet's."""
+def fit_umbmark(
+    residuals: Sequence[UmbmarkResidual],
+    stated: NoiseModel | None = None,
+    prior_runs: float = PRIOR_RUNS,
+) -> UmbmarkNoise:
+    """(s, ρ, γ) by maximum likelihood with the stated values' inverse-χ² prior (module
+    docstring); the stated values without runs."""
+    nz = stated or NoiseModel()
+    prior = np.array([1.0, nz.ruler_sd_mm**2, nz.angle_gauge_sd_rad**2])
+    if not residuals:
+        return UmbmarkNoise(position_sd_mm=nz.ruler_sd_mm, heading_sd_rad=nz.angle_gauge_sd_rad)
+    r = np.array([x.residual for x in residuals])
+    proc = np.array([x.process for x in residuals]).reshape(-1, 3, 3)
+
+    def nll(theta: np.ndarray) -> float:
+        v = np.exp(theta)
+        cov = v[0] * proc + np.diag([v[1], v[1], v[2]])
+        sign, logdet = np.linalg.slogdet(cov)
+        quad = np.einsum("ni,ni->n", r, np.linalg.solve(cov, r[..., None])[..., 0])
+        pen = 0.5 * prior_runs * np.sum(theta + prior / v)  # inverse-χ² prior per component
+        return float(0.5 * np.sum(logdet + quad) + pen) if np.all(sign > 0) else math.inf
+
+    sol = optimize.minimize(nll, np.log(prior), method="Nelder-Mead",
+                            options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 2000})  # fmt: skip
+    v = np.exp(sol.x)
+    return UmbmarkNoise(process_scale=float(v[0]), position_sd_mm=float(math.sqrt(v[1])),
+                        heading_sd_rad=float(math.sqrt(v[2])), runs=len(r),
+                        robots=len({x.robot for x in residuals}))  # fmt: skip
+
+
+def pooled(
+    fits: Iterable[BlockFit],
+    residuals: Sequence[UmbmarkResidual] = (),
+    stated: NoiseModel | None = None,
+) -> FleetNoise:
+    """The fleet's noise from its robots' fits and UMBmark residuals."""
+    return FleetNoise(factors=pooled_factors(fits), umbmark=fit_umbmark(residuals, stated))
+
+
+def robot_misfit(fits: Iterable[BlockFit], fleet: FleetNoise) -> dict[str, float]:
+    r"""Per data type, the p-value of the robot's own χ² (fitted at the fleet's model) under
+    that model, :math:`P(\chi^2_\nu > \chi^2_g/\hat f_g)`; small means this robot is noisier
+    than the fleet (one-sided: a robot quieter than the fleet keeps the fleet's, conservative,
+    noise)."""
+    scale = fleet.block_scale()
     out = {}
     for f in fits:
-        fac = factors.get(f.data_type)
-        if fac is None or f.dof <= 0:
+        if f.dof <= 0:
             continue
-        x = f.chi2 / fac.value
-        out[f.data_type] = float(
-            min(1.0, 2 * min(stats.chi2.sf(x, f.dof), stats.chi2.cdf(x, f.dof)))
-        )
+        x = f.chi2 / scale.get(f.data_type, 1.0)
+        out[f.data_type] = float(stats.chi2.sf(x, f.dof))
     return out

@@ -37,8 +37,12 @@ factor's expectation is at most 1: under :math:`H_0` (given the reference) M is 
 supermartingale whatever kind is driven next and whenever one stops, and Ville's inequality
 gives :math:`P(\sup_n M_n \ge 2/\alpha) \le \alpha/2`; with the reference's α/2 the family's
 false claim has probability ≤ α. **Improvement shown** when :math:`M \ge 2/\alpha`; **shown
-absent** when :math:`M \le \beta` (1/M is a martingale under the alternative, so that happens
-with probability ≤ β when the calibration did work). A robot's improvement is shown when
+absent** when :math:`M' \le \beta`, M' the same product with every z, λ and reference taken at
+k times the model's covariance, k ≥ 1 what this robot's own residuals say of its noise
+(1/M' is a martingale under the alternative at that noise, so that happens with probability
+≤ β when the calibration did work). Each boundary uses the noise assumption that keeps it
+conservative: noise larger than assumed inflates z, which only delays "improved" and would
+hasten "shown absent". A robot's improvement is shown when
 every family whose baseline was off (some :math:`\lambda_{low} > 0`) shows it: an
 intersection–union test, level α without a multiplicity correction. A fixed-n test peeked at
 after every run has no such bound; this one is built for it.
@@ -110,15 +114,22 @@ def log_density(z: ArrayLike, df: int, lam: float) -> FloatArray:
     return stats.chi2.logpdf(z, df) if lam <= 0 else stats.ncx2.logpdf(z, df, lam)
 
 
-def expected_log_lr(df: int, lam1: float, lam_low: float) -> float:
-    r""":math:`E_{\lambda_1}[\log f_{\lambda_1}(z)/f_{\lambda_{low}}(z)]`, the Kullback–Leibler
-    divergence one run adds under the alternative (quantile quadrature, deterministic)."""
+def expected_log_lr(df: int, lam1: float, lam_low: float, spread: float = 1.0) -> float:
+    r""":math:`E[\log f_{\lambda_1}(z)/f_{\lambda_{low}}(z)]` for z from the alternative — the
+    Kullback–Leibler divergence one run adds — or, with ``spread`` k > 1, for z from
+    :math:`k\chi^2_d(\lambda_1/k)` (the run noisier than the model by k, as this robot's own
+    residuals say); quantile quadrature, deterministic."""
     if lam1 >= lam_low:
         return 0.0
     u = (np.arange(KL_POINTS) + 0.5) / KL_POINTS
-    z = stats.chi2.ppf(u, df) if lam1 <= 0 else stats.ncx2.ppf(u, df, lam1)
+    z = spread * (stats.chi2.ppf(u, df) if lam1 <= 0 else stats.ncx2.ppf(u, df, lam1 / spread))
     llr = np.clip(log_density(z, df, lam1) - log_density(z, df, lam_low), -LOG_LR_CLIP, LOG_LR_CLIP)
     return float(np.mean(llr))
+
+
+def _llr(z: float, df: int, lam1: float, lam_low: float) -> float:
+    llr = float(log_density(z, df, lam1) - log_density(z, df, lam_low))
+    return float(np.clip(llr, -LOG_LR_CLIP, LOG_LR_CLIP))
 
 
 class Reference(msgspec.Struct, frozen=True, kw_only=True):
@@ -174,6 +185,12 @@ class ImprovementTest:
         ``(kind key, family) -> whitened family components of each baseline run``.
     alpha, beta
         The false-claim rate of "improved" and of "shown absent".
+    inflation
+        Per kind key, k ≥ 1: how much noisier than the model this robot's own residuals say
+        its runs of that kind are (1: as the model). "Improved" is judged at the model's
+        covariance, "shown absent" at k times it: each boundary under the noise assumption
+        that keeps it conservative (noise larger than assumed inflates z, which delays
+        "improved" and hastens "shown absent"; so the latter is judged with the larger noise).
     """
 
     def __init__(
@@ -182,17 +199,25 @@ class ImprovementTest:
         *,
         alpha: float = 0.01,
         beta: float = 0.05,
+        inflation: Mapping[str, float] | None = None,
     ) -> None:
         if not 0 < alpha < 1 or not 0 < beta < 1:
             raise ValueError(f"alpha and beta must be in (0, 1), got {alpha}, {beta}")
         self.alpha, self.beta = alpha, beta
         self.upper, self.lower = math.log(2.0 / alpha), math.log(beta)
+        self.inflation = {k: max(1.0, float(v)) for k, v in (inflation or {}).items()}
         self.references: dict[tuple[str, str], Reference] = {}
+        self.references_down: dict[tuple[str, str], Reference] = {}
         for fam in FAMILIES:
             keys = [k for k in baseline if k[1] == fam and len(baseline[k])]
             for k in keys:
-                self.references[k] = reference(k[0], fam, baseline[k], alpha / (2 * len(keys)))
+                a = alpha / (2 * len(keys))
+                self.references[k] = reference(k[0], fam, baseline[k], a)
+                shrink = 1.0 / math.sqrt(self.spread(k[0]))
+                ys = [np.asarray(y, dtype=float) * shrink for y in baseline[k]]
+                self.references_down[k] = reference(k[0], fam, ys, a)
         self.log_e: dict[str, float] = dict.fromkeys(FAMILIES, 0.0)
+        self.log_e_down: dict[str, float] = dict.fromkeys(FAMILIES, 0.0)
         self.state: dict[str, Decision] = {}
         for fam in FAMILIES:
             refs = [r for (_, f), r in self.references.items() if f == fam]
@@ -200,8 +225,11 @@ class ImprovementTest:
             self.state[fam] = "undecided" if off else "not_off"
         self.steps: list[Step] = []
 
-    def lam_low(self, kind: str, family: str) -> float:
-        ref = self.references.get((kind, family))
+    def spread(self, kind: str) -> float:
+        return self.inflation.get(kind, 1.0)
+
+    def lam_low(self, kind: str, family: str, down: bool = False) -> float:
+        ref = (self.references_down if down else self.references).get((kind, family))
         return ref.lam_low if ref is not None else 0.0
 
     def open(self, family: str) -> bool:
@@ -217,12 +245,14 @@ class ImprovementTest:
             return None
         v = np.asarray(y, dtype=float).ravel()
         z = float(v @ v)
-        llr = float(log_density(z, v.size, lam1) - log_density(z, v.size, low))
-        llr = float(np.clip(llr, -LOG_LR_CLIP, LOG_LR_CLIP))
+        llr = _llr(z, v.size, lam1, low)
         self.log_e[family] += llr
+        k, low_down = self.spread(kind), self.lam_low(kind, family, down=True)
+        if lam1 / k < low_down:
+            self.log_e_down[family] += _llr(z / k, v.size, lam1 / k, low_down)
         if self.log_e[family] >= self.upper:
             self.state[family] = "improved"  # type: ignore[assignment]
-        elif self.log_e[family] <= self.lower:
+        elif self.log_e_down[family] <= self.lower:
             self.state[family] = "not_improved"  # type: ignore[assignment]
         step = Step(
             kind=kind,
@@ -243,7 +273,8 @@ class ImprovementTest:
         if not self.open(family):
             return 0.0
         need = self.upper - self.log_e[family]
-        return min(expected_log_lr(df, lam1, self.lam_low(kind, family)), max(need, 0.0))
+        gain = expected_log_lr(df, lam1, self.lam_low(kind, family), self.spread(kind))
+        return min(gain, max(need, 0.0))
 
     @property
     def decision(self) -> Decision:
@@ -263,7 +294,15 @@ class ImprovementTest:
             "alpha": self.alpha,
             "beta": self.beta,
             "boundaries_log_e": [self.lower, self.upper],
-            "families": {f: {"decision": self.state[f], "log_e": self.log_e[f]} for f in FAMILIES},
+            "inflation": self.inflation,
+            "families": {
+                f: {
+                    "decision": self.state[f],
+                    "log_e": self.log_e[f],
+                    "log_e_absent": self.log_e_down[f],
+                }
+                for f in FAMILIES
+            },
             "references": [msgspec.to_builtins(r) for r in self.references.values()],
             "steps": [msgspec.to_builtins(s) for s in self.steps],
         }

@@ -18,9 +18,10 @@ Per robot, ``adaptive`` (the walk's note :data:`ADAPTIVE_NOTE`, written after ev
     ``{calibration, post, total}``, robot seconds.
 ``se_mm``, ``targets_se_mm``, ``targets_met``, ``budget_s``, ``criterion``
 ``fleet_noise``, ``own_noise``
-    The fleet's pooled variance factors the robot's last estimate used
-    (:mod:`odocal.coordinator.estimation.fleet_noise`), and whether its own data overrode
-    them.
+    The noise the robot's last estimate used (:mod:`odocal.coordinator.estimation.fleet_noise`):
+    ``block_scale`` (circuit and linear variance factors) and the UMBmark components
+    (``process_scale``, ``position_sd_mm``, ``heading_sd_deg``), and whether its own data
+    overrode them.
 ``improvement``
     The sequential test (:mod:`odocal.coordinator.estimation.sequential`): ``decision``
     (``improved``, ``not_improved``, ``undecided``, ``not_off``), ``alpha``, ``beta``, the
@@ -39,6 +40,8 @@ from pathlib import Path
 
 #: Note key of an adaptive robot's record (the section above).
 ADAPTIVE_NOTE = "adaptive"
+#: Note key of what a robot taught the fleet's noise pool (its fits and UMBmark residuals).
+FLEET_NOISE_NOTE = "fleet_noise"
 
 
 def adaptive_robots(results: Mapping) -> dict[str, dict]:

@@ -19,51 +19,85 @@ DESIGN = CampaignDesign(circuit_ccw=3, circuit_cw=3, linear_runs=4, umbmark_ccw=
                         umbmark_cw=3, umbmark_laps=1, umbmark_side_mm=200)  # fmt: skip
 
 
-def _umbmark_noisier(factor: float) -> NoiseModel:
-    """Every UMBmark noise source's variance times ``factor`` (the block's covariance too)."""
-    nz, s = NoiseModel(), math.sqrt(factor)
+def _fleet_truth() -> NoiseModel:
+    """UMBmark noise unlike the stated model's: the process twice as noisy, and a per-run
+    position error of 2.2 mm and heading error of 1° (the ruler and a person's placement)."""
+    nz = NoiseModel()
     return msgspec.structs.replace(
         nz,
-        slip_var_per_mm=nz.slip_var_per_mm * factor,
-        spot_turn_slip_var_per_mm=nz.spot_turn_slip_var_per_mm * factor,
-        spot_turn_heading_sd_rad=nz.spot_turn_heading_sd_rad * s,
-        ruler_sd_mm=nz.ruler_sd_mm * s,
-        angle_gauge_sd_rad=nz.angle_gauge_sd_rad * s,
+        slip_var_per_mm=2 * nz.slip_var_per_mm,
+        spot_turn_slip_var_per_mm=2 * nz.spot_turn_slip_var_per_mm,
+        spot_turn_heading_sd_rad=math.sqrt(2) * nz.spot_turn_heading_sd_rad,
+        ruler_sd_mm=2.2,
+        angle_gauge_sd_rad=math.radians(1.0),
     )
 
 
-def test_pooling_recovers_the_umbmark_variance_factor_and_keeps_the_others():
-    """12 synthetic robots whose UMBmark noise is twice the stated model's: the pooled factor
-    is 2 within its sampling error, the circuit's and linear test's 1."""
-    noisy, stated = _umbmark_noisier(2.0), NoiseModel()
-    fits = []
-    for i in range(12):
-        camp = synthetic.campaign(np.random.default_rng(40 + i), TRUTH, design=DESIGN, noise=noisy)
+def _fits(n_robots: int, noise: NoiseModel, seed: int = 40):
+    """Synthetic robots (half on 200 mm one-lap squares, half on 500 mm two-lap ones) fitted
+    at the stated model: their block fits and UMBmark residuals."""
+    stated, fits, res = NoiseModel(), [], []
+    for i in range(n_robots):
+        design = (
+            DESIGN
+            if i % 2
+            else msgspec.structs.replace(DESIGN, umbmark_laps=2, umbmark_side_mm=500)
+        )
+        camp = synthetic.campaign(
+            np.random.default_rng(seed + i), TRUTH, design=design, noise=noise
+        )
         est = joint_estimate(camp, noise=stated, scale="model")
         fits += FN.block_fits(f"r{i}", est.info)
-    pool = FN.pooled(fits, prior_dof=0.0)
-    um = pool["umbmark"]
-    assert um.robots == 12 and um.dof > 150
-    assert um.value == pytest.approx(2.0, abs=3 * 2.0 * math.sqrt(2 / um.dof))
+        n = int(sum(est.info[f"n_{g}"] for g in ("circuit", "linear", "umbmark")))
+        res += FN.umbmark_residuals(f"r{i}", camp, est.values, n, stated)
+    return fits, res
+
+
+def test_pooling_recovers_the_umbmark_components_and_the_line_factors():
+    """16 synthetic robots under the noise above: the fit finds the process scale and the
+    per-run errors within their sampling error; circuit and linear factors stay 1."""
+    fits, res = _fits(16, _fleet_truth())
+    um = FN.fit_umbmark(res, prior_runs=0.0)
+    assert um.runs == 16 * 6 and um.robots == 16
+    assert um.process_scale == pytest.approx(2.0, rel=0.35)
+    assert um.position_sd_mm == pytest.approx(2.2, rel=0.15)
+    assert math.degrees(um.heading_sd_rad) == pytest.approx(1.0, rel=0.2)
+    pool = FN.pooled_factors(fits, prior_dof=0.0)
     for g in ("circuit", "linear"):
         assert pool[g].value == pytest.approx(1.0, abs=3 * math.sqrt(2 / pool[g].dof)), g
-    # the prior pulls a fleet of few robots towards the stated model
-    assert (
-        1.0
-        < FN.pooled(fits[:3], prior_dof=20.0)["umbmark"].value
-        < FN.pooled(fits[:3], 0.0)["umbmark"].value
+    model = FN.FleetNoise(factors=pool, umbmark=um).model()
+    assert model.ruler_sd_mm == um.position_sd_mm
+    assert model.slip_var_per_mm == pytest.approx(um.process_scale * NoiseModel().slip_var_per_mm)
+
+
+def _log_distance(u: FN.UmbmarkNoise) -> float:
+    nz = NoiseModel()
+    return (
+        abs(math.log(u.process_scale))
+        + abs(math.log(u.position_sd_mm / nz.ruler_sd_mm))
+        + abs(math.log(u.heading_sd_rad / nz.angle_gauge_sd_rad))
     )
+
+
+def test_the_prior_holds_a_small_fleet_near_the_stated_model():
+    _, res = _fits(2, _fleet_truth())
+    free, held = FN.fit_umbmark(res, prior_runs=0.0), FN.fit_umbmark(res)
+    assert _log_distance(held) < _log_distance(free)
+    assert _log_distance(FN.fit_umbmark(res, prior_runs=1e5)) < 0.01
+    stated = FN.fit_umbmark([])
+    assert (stated.process_scale, stated.position_sd_mm) == (1.0, NoiseModel().ruler_sd_mm)
 
 
 def test_no_robot_means_the_stated_model():
-    pool = FN.pooled([])
-    assert {g: f.value for g, f in pool.items()} == dict.fromkeys(FN.DATA_TYPES, 1.0)
+    fleet = FN.pooled([])
+    assert fleet.block_scale() == dict.fromkeys(FN.FACTOR_TYPES, 1.0)
+    assert fleet.model() == NoiseModel()
 
 
 def test_a_robot_noisier_than_the_fleet_is_flagged():
-    camp = synthetic.campaign(
-        np.random.default_rng(3), TRUTH, design=DESIGN, noise=_umbmark_noisier(6.0)
-    )
-    est = joint_estimate(camp, noise=NoiseModel(), scale="model")
+    nz = NoiseModel()
+    loud = msgspec.structs.replace(nz, line_slip_var_per_mm=6 * nz.line_slip_var_per_mm)
+    camp = synthetic.campaign(np.random.default_rng(3), TRUTH, design=DESIGN, noise=loud)
+    est = joint_estimate(camp, noise=nz, scale="model")
     p = FN.robot_misfit(FN.block_fits("x", est.info), FN.pooled([]))
-    assert p["umbmark"] < 1e-3 < p["circuit"]
+    assert p["circuit"] < 1e-3
