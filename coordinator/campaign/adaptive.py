@@ -12,10 +12,12 @@ the store when it is chosen (run ids as the fixed protocol's: circuits in phase
 its kind, and the robot's record (:data:`~odocal.coordinator.results.adaptive.ADAPTIVE_NOTE`)
 rewritten after it.
 
-The fleet's noise (:mod:`~odocal.coordinator.estimation.fleet_noise`) is pooled here: a
-robot's fit joins the pool when its estimate is stored (note
-:data:`~odocal.coordinator.results.adaptive.FLEET_NOISE_NOTE`, so a resume has it), and every
-later design decision and estimate of every robot uses the pool as it is then. With limited
+The fleet's noise (:mod:`~odocal.coordinator.estimation.fleet_noise`) is pooled here: each
+robot's latest fit replaces its share of the pool after each of its runs, the final one when
+its estimate is stored (note :data:`~odocal.coordinator.results.adaptive.FLEET_NOISE_NOTE`, so
+a resume has it), and every design decision and estimate of every robot uses the pool as it is
+then: the robots calibrated together learn the fleet's noise from each other from their
+openings on, and later robots start from all of it. With limited
 tracks a robot takes the best candidate whose track is free (``fallback`` in its record says
 when that was not the best).
 
@@ -30,13 +32,17 @@ import threading
 
 import msgspec
 
-from odocal.coordinator.campaign.adaptive_policy import AdaptiveSettings, RobotPolicy
+from odocal.coordinator.campaign.adaptive_policy import (
+    AdaptiveSettings,
+    RobotPolicy,
+    attended_noise,
+)
 from odocal.coordinator.campaign.plan import TRACK_OF, RunSpec
 from odocal.coordinator.campaign.runner import CampaignRunner, RobotFailed
 from odocal.coordinator.estimation import design as D
 from odocal.coordinator.estimation import fleet_noise as FN
 from odocal.coordinator.estimation.inputs import circuit_run, linear_run, umbmark_run
-from odocal.coordinator.estimation.records import RobotRuns
+from odocal.coordinator.estimation.records import CampaignDesign, RobotRuns
 from odocal.coordinator.results.adaptive import ADAPTIVE_NOTE, FLEET_NOISE_NOTE
 from odocal.schemas import bus
 from odocal.schemas.params import RobotParams
@@ -50,6 +56,16 @@ def settings_of(runner: CampaignRunner) -> AdaptiveSettings:
     return AdaptiveSettings(
         target_se_radius_mm=cfg.target_se_radius_mm,
         target_se_half_wheelbase_mm=cfg.target_se_half_wheelbase_mm,
+        study=CampaignDesign(
+            circuit_ccw=cfg.circuit_runs_per_direction,
+            circuit_cw=cfg.circuit_runs_per_direction,
+            linear_runs=cfg.linear_runs,
+            strip_mm=float(cfg.strip_length_mm) * cfg.track_scale,
+            umbmark_ccw=cfg.umbmark_runs_per_direction,
+            umbmark_cw=cfg.umbmark_runs_per_direction,
+            umbmark_laps=cfg.umbmark_laps,
+            umbmark_side_mm=float(cfg.square_side_mm),
+        ),
         alpha=cfg.adaptive_alpha,
         budget_s=cfg.adaptive_budget_s,
         post_budget_s=cfg.adaptive_post_budget_s,
@@ -81,15 +97,19 @@ class AdaptiveWalk:
     def __init__(self, runner: CampaignRunner, settings: AdaptiveSettings | None = None) -> None:
         self.r = runner
         self.settings = settings or settings_of(runner)
+        self.stated = attended_noise(self.settings)
         self.lock = threading.Lock()
-        self.fits: list[FN.BlockFit] = []
-        self.residuals: list[FN.UmbmarkResidual] = []
+        #: each robot's latest contribution to the pool (its fits and UMBmark residuals)
+        self.taught: dict[str, tuple[list[FN.BlockFit], list[FN.UmbmarkResidual]]] = {}
         self._pooled: FN.FleetNoise | None = None
+        self._last: FN.FleetNoise | None = None
         for rid in runner.robots:  # a resumed campaign's robots that taught the fleet already
             note = runner.store.notes(runner.cid, rid).get(FLEET_NOISE_NOTE)
             if note:
-                self.fits += msgspec.convert(note["fits"], list[FN.BlockFit])
-                self.residuals += msgspec.convert(note["umbmark"], list[FN.UmbmarkResidual])
+                self.taught[rid] = (
+                    msgspec.convert(note["fits"], list[FN.BlockFit]),
+                    msgspec.convert(note["umbmark"], list[FN.UmbmarkResidual]),
+                )
 
     def install(self) -> AdaptiveWalk:
         self.r.walk = self.walk
@@ -99,17 +119,21 @@ class AdaptiveWalk:
         """The fleet's noise as pooled so far (refitted when a robot joined the pool)."""
         with self.lock:
             if self._pooled is None:
-                self._pooled = FN.pooled(self.fits, self.residuals)
+                fits = [f for fs, _ in self.taught.values() for f in fs]
+                res = [x for _, xs in self.taught.values() for x in xs]
+                self._pooled = FN.pooled(fits, res, self.stated, start=self._last)
+                self._last = self._pooled
             return self._pooled
 
-    def teach(self, rid: str, policy: RobotPolicy) -> None:
-        """Add a robot's final fit to the pool (and to the store, for a resume)."""
+    def teach(self, rid: str, policy: RobotPolicy, final: bool = False) -> None:
+        """Replace the robot's contribution to the pool by its latest fit (``final``: its
+        estimate is stored; then the store keeps it too, for a resume)."""
         fits, res = policy.contribution(rid)
-        body = {"fits": msgspec.to_builtins(fits), "umbmark": msgspec.to_builtins(res)}
-        self.r.store.put_note(self.r.cid, rid, FLEET_NOISE_NOTE, body)
+        if final:
+            body = {"fits": msgspec.to_builtins(fits), "umbmark": msgspec.to_builtins(res)}
+            self.r.store.put_note(self.r.cid, rid, FLEET_NOISE_NOTE, body)
         with self.lock:
-            self.fits += fits
-            self.residuals += res
+            self.taught[rid] = (fits, res)
             self._pooled = None
 
     # --- one robot ---------------------------------------------------------------------------
@@ -118,7 +142,7 @@ class AdaptiveWalk:
         nominal = r.in_force(rid)
         if nominal is None:
             raise RobotFailed("parameters in force unknown (no info reply)")
-        policy = RobotPolicy(self.settings, nominal, fleet=self.fleet)
+        policy = RobotPolicy(self.settings, nominal, stated=self.stated, fleet=self.fleet)
         applied = self._replay(rid, policy)
         r.set_status(rid, "calibration")
         if applied is None:
@@ -128,7 +152,7 @@ class AdaptiveWalk:
                 raise RobotFailed(f"no estimate: {policy.stop_reason}")
             r.set_status(rid, "estimate")
             estimates = r.estimate(rid, lambda _camp: policy.estimates())
-            self.teach(rid, policy)
+            self.teach(rid, policy, final=True)
             r.set_status(rid, "apply")
             applied = r.apply(rid, estimates)
         if policy.test is None:
@@ -161,6 +185,8 @@ class AdaptiveWalk:
         entry = add(choice.kind, record, result.params, secs, spec.run_id, choice)
         if choice is not choices[0]:
             entry["fallback"] = f"best was {choices[0].kind.key}, its track was busy"
+        if not post:
+            self.teach(rid, policy)
         self._note(rid, policy)
 
     def _plan(self, rid: str, kind: D.RunKind, post: bool) -> RunSpec:

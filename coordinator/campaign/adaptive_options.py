@@ -11,21 +11,24 @@ import argparse
 from odocal.coordinator.campaign.plan import CampaignConfig
 
 
-def parse_target_se(text: str) -> tuple[float, float]:
-    """``"radius=0.003,half_wheelbase=0.022"`` (mm) → (0.003, 0.022); a key left out keeps
-    its default.
+def parse_target_se(text: str) -> tuple[float | None, float | None]:
+    """``"radius=0.003,half_wheelbase=0.022"`` (mm) → (0.003, 0.022); ``"study"`` or a key
+    left out → ``None``: the precision the fixed protocol (study mode) would give that robot.
 
     Raises
     ------
     ValueError
         On an unknown key or a value outside (0, 1] mm, naming it.
     """
-    d = CampaignConfig()
-    values = {"radius": d.target_se_radius_mm, "half_wheelbase": d.target_se_half_wheelbase_mm}
+    values: dict[str, float | None] = {"radius": None, "half_wheelbase": None}
     for part in filter(None, (p.strip() for p in text.split(","))):
+        if part == "study":
+            continue
         key, sep, value = (t.strip() for t in part.partition("="))
         if not sep or key not in values:
-            raise ValueError(f"--target-se: expected radius=MM,half_wheelbase=MM, got {part!r}")
+            raise ValueError(
+                f"--target-se: expected study or radius=MM,half_wheelbase=MM, got {part!r}"
+            )
         try:
             mm = float(value)
         except ValueError:
@@ -60,10 +63,9 @@ def add_arguments(c: argparse._ArgumentGroup) -> None:
     )
     c.add_argument(
         "--target-se",
-        metavar="radius=MM,half_wheelbase=MM",
-        help="adaptive: standard errors to reach (statistical part; default "
-        f"radius={d.target_se_radius_mm},half_wheelbase={d.target_se_half_wheelbase_mm}: the "
-        "fixed protocol's own precision)",
+        metavar="study|radius=MM,half_wheelbase=MM",
+        help="adaptive: standard errors to reach (statistical part); default study: for each "
+        "robot, what the fixed protocol would give it under the noise the fleet has measured",
     )
     c.add_argument(
         "--alpha",

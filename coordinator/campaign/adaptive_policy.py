@@ -39,10 +39,12 @@ import numpy as np
 from odocal.coordinator.estimation import design as D
 from odocal.coordinator.estimation import fleet_noise as FN
 from odocal.coordinator.estimation import sequential as SQ
+from odocal.coordinator.estimation import synthetic
 from odocal.coordinator.estimation.estimate import with_scale_uncertainty
 from odocal.coordinator.estimation.joint import joint_estimate
 from odocal.coordinator.estimation.records import (
     PARAM_NAMES,
+    CampaignDesign,
     DimensionEstimate,
     NoiseModel,
     RobotRuns,
@@ -58,23 +60,44 @@ MISFIT_P = 1e-3
 class AdaptiveSettings(msgspec.Struct, frozen=True, kw_only=True):
     """Targets, error rates, budgets and what may be chosen (README: the defaults' reasons)."""
 
-    target_se_radius_mm: float = 0.003
-    target_se_half_wheelbase_mm: float = 0.022
+    target_se_radius_mm: float | None = None
+    target_se_half_wheelbase_mm: float | None = None
+    study: CampaignDesign = CampaignDesign()
     alpha: float = 0.01
     beta: float = 0.05
     budget_s: float = 900.0
     post_budget_s: float = 180.0
     circuit_mm: float = 500.0
     strip_mm: float | None = 500.0
-    sides_mm: tuple[float, ...] = (500.0, 200.0)
+    sides_mm: tuple[float, ...] = (500.0, 200.0, 100.0)
     laps: tuple[int, ...] = (1, 2, 4)
     arc_radius_mm: float = 150.0
     track_scale_sd: float = 0.001
     durations: D.DurationModel = D.DurationModel()
+    #: where a person puts the robot down on the printed start mark (1 sd per axis, and in
+    #: heading): part of every attended UMBmark's measured end pose, not in the stated model
+    placement_sd_mm: float = 2.0
+    placement_heading_sd_deg: float = 1.0
 
     @property
-    def targets(self) -> np.ndarray:
-        return D.target_vector(self.target_se_radius_mm, self.target_se_half_wheelbase_mm)
+    def given(self) -> np.ndarray:
+        """The targets given (NaN: the study mode's precision for that parameter)."""
+        r, h = self.target_se_radius_mm, self.target_se_half_wheelbase_mm
+        return D.target_vector(math.nan if r is None else r, math.nan if h is None else h)
+
+
+def attended_noise(settings: AdaptiveSettings, noise: NoiseModel | None = None) -> NoiseModel:
+    """The stated model with the placement in the UMBmark measurement: an end pose is measured
+    from the printed start mark, so the robot's start error adds to the ruler's and the
+    gauge's (what the fleet's UMBmark components start from)."""
+    nz = noise or NoiseModel()
+    return msgspec.structs.replace(
+        nz,
+        ruler_sd_mm=math.hypot(nz.ruler_sd_mm, settings.placement_sd_mm),
+        angle_gauge_sd_rad=math.hypot(
+            nz.angle_gauge_sd_rad, math.radians(settings.placement_heading_sd_deg)
+        ),
+    )
 
 
 @dataclass
@@ -114,7 +137,7 @@ class RobotPolicy:
 
     settings: AdaptiveSettings
     nominal: RobotParams
-    stated: NoiseModel = field(default_factory=NoiseModel)
+    stated: NoiseModel | None = None
     fleet: Callable[[], FN.FleetNoise] = FN.FleetNoise
     runs: list[DoneRun] = field(default_factory=list)
     trace: list[dict] = field(default_factory=list)
@@ -128,6 +151,10 @@ class RobotPolicy:
     #: re-weighting when its data do not fit the fleet's)
     model: tuple[NoiseModel, dict[str, float]] | None = None
     post_model: tuple[NoiseModel, dict[str, float]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.stated is None:
+            self.stated = attended_noise(self.settings)
 
     # --- calibration ---------------------------------------------------------------------
     def opening(self) -> list[D.RunKind]:
@@ -185,6 +212,41 @@ class RobotPolicy:
         self.model = (noise, scale)
         return est
 
+    def study_se(self, p) -> np.ndarray:
+        """The standard errors the study mode (the seed's fixed protocol, ``settings.study``)
+        would give this robot under the noise model in force now (its bound: the joint
+        estimator reaches it)."""
+        noise, scale = self.current_model()
+        camp = synthetic.campaign(
+            np.random.default_rng(0),
+            p,
+            design=self.settings.study,
+            noise=noise,
+            nominal=self.nominal,
+            expected=True,
+        )
+        return np.sqrt(np.diag(np.linalg.inv(D.information(camp, p, noise, scale))))
+
+    def targets(self, p) -> np.ndarray:
+        """(t_Rl, t_Rr, t_L): the given targets, the study mode's precision where none."""
+        t = self.settings.given
+        if np.isnan(t).any():
+            t = np.where(np.isnan(t), self.study_se(np.asarray(p, dtype=float)), t)
+        return t
+
+    def _targets_summary(self) -> dict:
+        s = self.settings
+        est = self.estimate
+        used = self.targets(est.values) if est is not None else s.given
+        return {
+            "given": {
+                "radius": s.target_se_radius_mm,
+                "half_wheelbase": s.target_se_half_wheelbase_mm,
+            },
+            "used_mm": dict(zip(PARAM_NAMES, _rounded(used, 7), strict=True)),
+            "study_mode": bool(np.isnan(s.given).any()),
+        }
+
     def candidates(self, p: np.ndarray) -> list[tuple[D.RunKind, np.ndarray, float]]:
         s, (noise, fac) = self.settings, self.current_model()
         kinds = D.candidate_kinds(
@@ -218,16 +280,17 @@ class RobotPolicy:
             self.stop_reason = "no estimate from the opening"
             return []
         s = self.settings
-        if D.met(est.cov, s.targets):
+        targets = self.targets(est.values)
+        p = np.asarray(est.values)
+        info = D.information(self.campaign(), p, *self.current_model())
+        if D.met(est.cov, targets) or D.met(D.covariance(info), targets):
             self.stop_reason = "targets met"
             return []
         spent = self.driving_s(post=False)
-        p = np.asarray(est.values)
-        info = D.information(self.campaign(), p, *self.current_model())
-        every = D.rank(info, self.candidates(p), s.targets)
+        every = D.rank(info, self.candidates(p), targets)
         ranked = [c for c in every if spent + c.seconds <= s.budget_s and c.gain > 0]
         if not ranked:
-            phi = D.criterion(D.covariance(info), s.targets)
+            phi = D.criterion(D.covariance(info), targets)
             why = "budget spent" if any(c.gain > 0 for c in every) else "no run would help"
             self.stop_reason = f"{why} ({spent:.0f} of {s.budget_s:.0f} s, criterion {phi:.3g})"
         return ranked
@@ -402,13 +465,14 @@ class RobotPolicy:
 
     # --- the record --------------------------------------------------------------------------
     def contribution(self, robot: str) -> tuple[list[FN.BlockFit], list[FN.UmbmarkResidual]]:
-        """What this robot adds to the fleet's pool once its estimate is final."""
+        """What this robot adds to the fleet's pool once its estimate is final: every robot
+        teaches it, also one whose data did not fit the pool as it was (that is how the pool
+        learns that the stated model is wrong)."""
         est = self.estimate
-        if est is None or self.own_noise:  # a robot that is not the fleet's does not teach it
+        if est is None:
             return [], []
         noise, _ = self.current_model()
-        n = int(sum(est.info.get(f"n_{g}", 0.0) for g in ("circuit", "linear", "umbmark")))
-        res = FN.umbmark_residuals(robot, self.campaign(), est.values, n, noise)
+        res = FN.umbmark_residuals(robot, self.campaign(), est.values, est.cov, noise)
         fits = [f for f in FN.block_fits(robot, est.info) if f.data_type in FN.FACTOR_TYPES]
         return fits, res
 
@@ -430,10 +494,7 @@ class RobotPolicy:
         return {
             "criterion": "A-optimal on the target-scaled parameters, truncated at the targets,"
             " per second of driving (estimation/design.py)",
-            "targets_se_mm": {
-                "radius": s.target_se_radius_mm,
-                "half_wheelbase": s.target_se_half_wheelbase_mm,
-            },
+            "targets_se_mm": self._targets_summary(),
             "budget_s": {"calibration": s.budget_s, "post": s.post_budget_s},
             "stop": self.stop_reason,
             "post_stop": self.post_stop,
@@ -443,7 +504,7 @@ class RobotPolicy:
                 "total": self.driving_s(),
             },
             "se_mm": dict(zip(PARAM_NAMES, _rounded(est.se, 7), strict=True)) if est else None,
-            "targets_met": bool(est is not None and D.met(est.cov, s.targets)),
+            "targets_met": bool(est is not None and D.met(est.cov, self.targets(est.values))),
             "fleet_noise": self._model_summary(),
             "own_noise": self.own_noise,
             "runs": self.trace,

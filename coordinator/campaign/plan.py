@@ -79,12 +79,12 @@ class CampaignConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # adaptive (campaign/adaptive.py): targets on the statistical se, the test's error rate,
     # robot-seconds budgets, the UMBmark squares' sides the design may choose
     adaptive: bool = False
-    target_se_radius_mm: float = 0.003
-    target_se_half_wheelbase_mm: float = 0.022
+    target_se_radius_mm: float | None = None  # None: what the fixed protocol would give
+    target_se_half_wheelbase_mm: float | None = None
     adaptive_alpha: float = 0.01
     adaptive_budget_s: float = 900.0
     adaptive_post_budget_s: float = 180.0
-    adaptive_sides_mm: tuple[int, ...] = (500, 200)
+    adaptive_sides_mm: tuple[int, ...] = (500, 200, 100)
 
 
 @dataclass(frozen=True)

@@ -78,9 +78,9 @@ FloatArray = NDArray[np.float64]
 Procedure = Literal["circuit", "linear", "umbmark"]
 #: The joint estimator's data type (block) of each procedure.
 DATA_TYPE = {"circuit": "circuit", "linear": "linear", "umbmark": "umbmark"}
-#: A weak prior (1 mm on each dimension) that keeps the criterion finite before the runs
-#: identify all three dimensions; 10⁻⁴ of one circuit's information, it changes no choice.
-PRIOR_SD_MM = 1.0
+#: A weak prior (10 mm on each dimension) that keeps the criterion finite before the runs
+#: identify all three dimensions; 10⁻⁶ of one circuit's information, it changes no choice.
+PRIOR_SD_MM = 10.0
 
 
 class RunKind(msgspec.Struct, frozen=True, kw_only=True):

@@ -24,12 +24,15 @@ A factor cannot describe UMBmark noise: part of it grows with the path (slip on 
 turns, scrub at every turn: the propagated process covariance :math:`P_i`), part does not (the
 ruler, the gauge, and where the person put the robot down: a start 2 mm and 1° off the mark is
 a per-run error of the measured end pose, which the stated model does not have). So each run's
-residual at its robot's estimate, :math:`r_i` (scaled by :math:`1/\sqrt{1 - 3/N}` for the
-robot's fitted parameters), is modelled as
+residual at its robot's estimate, :math:`r_i`, is modelled as
 
 .. math::
 
-    r_i \sim N(0,\; s P_i + \operatorname{diag}(\rho^2, \rho^2, \gamma^2)),
+    r_i \sim N(0,\; s P_i + \operatorname{diag}(\rho^2, \rho^2, \gamma^2) - H_i),
+
+:math:`H_i = J_i C J_i^T` the part of the run's scatter its robot's own fit took up (its
+leverage: the estimate's covariance C seen through the run's Jacobian; a residual at a fitted
+estimate scatters less than the noise),
 
 and (s, ρ, γ) — the process scale, the per-run position and heading error — are fitted by
 maximum likelihood over the fleet's runs, with the stated values (1, ruler, gauge) as an
@@ -64,6 +67,7 @@ from scipy import optimize, stats
 
 from odocal.coordinator.estimation import umbmark
 from odocal.coordinator.estimation.joint_umbmark import UmbmarkBlock
+from odocal.coordinator.estimation.numerics import central_jacobian, relative_steps
 from odocal.coordinator.estimation.records import NoiseModel, RobotRuns
 
 #: Data types whose variance factor is pooled (the joint estimator's blocks).
@@ -91,12 +95,13 @@ class Factor(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class UmbmarkResidual(msgspec.Struct, frozen=True, kw_only=True):
-    """One UMBmark run's residual at its robot's estimate (mm, mm, rad; leverage-scaled) and
-    its process covariance there (3 × 3, row-major)."""
+    """One UMBmark run's residual at its robot's estimate (mm, mm, rad), its process
+    covariance there and its leverage :math:`H_i = J_i C J_i^T` (3 × 3 each, row-major)."""
 
     robot: str
     residual: tuple[float, float, float]
     process: tuple[float, ...]
+    leverage: tuple[float, ...] = (0.0,) * 9
 
 
 class UmbmarkNoise(msgspec.Struct, frozen=True, kw_only=True):
@@ -161,52 +166,65 @@ def pooled_factors(fits: Iterable[BlockFit], prior_dof: float = PRIOR_DOF) -> di
 
 
 def umbmark_residuals(
-    robot: str, campaign: RobotRuns, p: ArrayLike, n_residuals: int, noise: NoiseModel
+    robot: str, campaign: RobotRuns, p: ArrayLike, cov: ArrayLike, noise: NoiseModel
 ) -> list[UmbmarkResidual]:
-    """The ruler UMBmark runs of ``campaign`` at the robot's estimate ``p``; ``n_residuals``
-    the robot's total (for the leverage scale :math:`1/\\sqrt{1 - 3/N}`)."""
+    """The ruler UMBmark runs of ``campaign`` at the robot's estimate ``p`` (covariance
+    ``cov``): residual, process covariance and leverage of each."""
     block = UmbmarkBlock(RobotRuns(umbmarks=campaign.umbmarks), noise)
     if not block.n:
         return []
     pp = np.asarray(p, dtype=float)
-    res = block.residuals(pp[None])[0] / math.sqrt(max(1e-6, 1 - 3 / max(n_residuals, 4)))
+    res = block.residuals(pp[None])[0]
+    jac = central_jacobian(block.residuals, pp, relative_steps(pp, 1e-6), batched=True)
+    lev = np.einsum("nij,jk,nlk->nil", jac, np.asarray(cov, dtype=float), jac)
     runs = [r for r in campaign.umbmarks if r.legs is None]
     return [
         UmbmarkResidual(
             robot=robot,
             residual=tuple(float(v) for v in r),  # type: ignore[arg-type]
-            process=tuple(
-                float(v) for v in umbmark.end_pose_covariance(pp, run, block.process).ravel()
-            ),
+            process=_flat(umbmark.end_pose_covariance(pp, run, block.process)),
+            leverage=_flat(h),
         )
-        for r, run in zip(res, runs, strict=True)
+        for r, run, h in zip(res, runs, lev, strict=True)
     ]
+
+
+def _flat(a: np.ndarray) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(a).ravel())
 
 
 def fit_umbmark(
     residuals: Sequence[UmbmarkResidual],
     stated: NoiseModel | None = None,
     prior_runs: float = PRIOR_RUNS,
+    start: UmbmarkNoise | None = None,
 ) -> UmbmarkNoise:
     """(s, ρ, γ) by maximum likelihood with the stated values' inverse-χ² prior (module
-    docstring); the stated values without runs."""
+    docstring); the stated values without runs. ``start``: where the search starts (the
+    previous fit: the pool grows a few runs at a time)."""
     nz = stated or NoiseModel()
     prior = np.array([1.0, nz.ruler_sd_mm**2, nz.angle_gauge_sd_rad**2])
     if not residuals:
         return UmbmarkNoise(position_sd_mm=nz.ruler_sd_mm, heading_sd_rad=nz.angle_gauge_sd_rad)
     r = np.array([x.residual for x in residuals])
     proc = np.array([x.process for x in residuals]).reshape(-1, 3, 3)
+    lev = np.array([x.leverage for x in residuals]).reshape(-1, 3, 3)
 
     def nll(theta: np.ndarray) -> float:
         v = np.exp(theta)
-        cov = v[0] * proc + np.diag([v[1], v[1], v[2]])
+        cov = v[0] * proc + np.diag([v[1], v[1], v[2]]) - lev
         sign, logdet = np.linalg.slogdet(cov)
         quad = np.einsum("ni,ni->n", r, np.linalg.solve(cov, r[..., None])[..., 0])
         pen = 0.5 * prior_runs * np.sum(theta + prior / v)  # inverse-χ² prior per component
         return float(0.5 * np.sum(logdet + quad) + pen) if np.all(sign > 0) else math.inf
 
-    sol = optimize.minimize(nll, np.log(prior), method="Nelder-Mead",
-                            options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 2000})  # fmt: skip
+    x0 = prior
+    if start is not None:
+        x0 = np.array([start.process_scale, start.position_sd_mm**2, start.heading_sd_rad**2])
+    simplex = np.log(x0) + np.vstack([np.zeros(3), 0.7 * np.eye(3)])  # steps of 2× in each
+    sol = optimize.minimize(nll, np.log(x0), method="Nelder-Mead",
+                            options={"initial_simplex": simplex, "xatol": 1e-4, "fatol": 1e-7,
+                                     "maxiter": 2000})  # fmt: skip
     v = np.exp(sol.x)
     return UmbmarkNoise(process_scale=float(v[0]), position_sd_mm=float(math.sqrt(v[1])),
                         heading_sd_rad=float(math.sqrt(v[2])), runs=len(r),
@@ -217,9 +235,12 @@ def pooled(
     fits: Iterable[BlockFit],
     residuals: Sequence[UmbmarkResidual] = (),
     stated: NoiseModel | None = None,
+    start: FleetNoise | None = None,
 ) -> FleetNoise:
-    """The fleet's noise from its robots' fits and UMBmark residuals."""
-    return FleetNoise(factors=pooled_factors(fits), umbmark=fit_umbmark(residuals, stated))
+    """The fleet's noise from its robots' fits and UMBmark residuals (``start``: the
+    previous pool, where the UMBmark fit starts)."""
+    um = fit_umbmark(residuals, stated, start=start.umbmark if start is not None else None)
+    return FleetNoise(factors=pooled_factors(fits), umbmark=um)
 
 
 def robot_misfit(fits: Iterable[BlockFit], fleet: FleetNoise) -> dict[str, float]:

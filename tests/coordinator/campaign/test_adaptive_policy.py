@@ -48,13 +48,13 @@ def test_a_robot_is_calibrated_to_its_targets_and_its_improvement_shown():
     truth = np.array([16.21, 16.30, 42.95])
     pol = drive(RobotPolicy(LOOSE, NOMINAL), truth, np.random.default_rng(2))
     first = [e["kind"] for e in pol.trace[:5]]
-    assert first == ["circuit.ccw", "circuit.cw", "linear", "umbmark.cw.1x200", "umbmark.ccw.1x200"]
+    assert first == ["circuit.ccw", "circuit.cw", "linear", "umbmark.cw.1x100", "umbmark.ccw.1x100"]
     assert all(e["why"] == "opening" for e in pol.trace[:5])
     design = [e for e in pol.trace if e["why"] == "design"]
     assert design and all(e["expected_gain"] > 0 and e["gain_per_s"] > 0 for e in design)
     assert pol.stop_reason == "targets met"
     est = pol.estimate
-    assert D.met(est.cov, LOOSE.targets)
+    assert D.met(est.cov, pol.targets(est.values))
     assert np.all(np.abs(np.array(est.values) - truth) < 4 * np.array(est.se))
     # the standard errors fall run by run as the design predicted them
     se_l = [e["se_mm"][2] for e in pol.trace if e["phase"] == "calibration"]
@@ -70,8 +70,12 @@ def test_a_robot_is_calibrated_to_its_targets_and_its_improvement_shown():
 
 
 def test_the_stored_estimate_carries_the_print_term_and_the_model_scales():
-    pol = drive(RobotPolicy(LOOSE, NOMINAL), np.array([16.2, 16.25, 42.8]), np.random.default_rng(4),
-                post=False)  # fmt: skip
+    pol = drive(
+        RobotPolicy(LOOSE, NOMINAL),
+        np.array([16.2, 16.25, 42.8]),
+        np.random.default_rng(4),
+        post=False,
+    )
     ests = pol.estimates()
     joint = ests["joint"]
     stat = [
@@ -82,10 +86,15 @@ def test_the_stored_estimate_carries_the_print_term_and_the_model_scales():
 
 
 def test_the_budget_stops_a_robot():
-    tight = AdaptiveSettings(target_se_radius_mm=0.001, target_se_half_wheelbase_mm=0.005,
-                             budget_s=200.0)  # fmt: skip
-    pol = drive(RobotPolicy(tight, NOMINAL), np.array([16.2, 16.25, 42.8]), np.random.default_rng(1),
-                post=False)  # fmt: skip
+    tight = AdaptiveSettings(
+        target_se_radius_mm=0.001, target_se_half_wheelbase_mm=0.005, budget_s=200.0
+    )
+    pol = drive(
+        RobotPolicy(tight, NOMINAL),
+        np.array([16.2, 16.25, 42.8]),
+        np.random.default_rng(1),
+        post=False,
+    )
     assert pol.stop_reason.startswith("budget spent")
     assert pol.driving_s() <= 200.0
 
@@ -94,11 +103,16 @@ def test_a_fleet_that_is_noisier_than_stated_makes_the_design_buy_more():
     """The fleet's UMBmark noise (2.2 mm and 1° a run, as the simulator's placement makes it)
     lowers what a small square is worth: the design drives more, or longer squares."""
     truth = np.array([16.21, 16.30, 42.95])
-    noisy = FN.FleetNoise(umbmark=FN.UmbmarkNoise(position_sd_mm=2.2,
-                                                 heading_sd_rad=math.radians(1.0)))  # fmt: skip
+    noisy = FN.FleetNoise(
+        umbmark=FN.UmbmarkNoise(position_sd_mm=2.2, heading_sd_rad=math.radians(1.0))
+    )
     quiet = drive(RobotPolicy(LOOSE, NOMINAL), truth, np.random.default_rng(8), post=False)
-    loud = drive(RobotPolicy(LOOSE, NOMINAL, fleet=lambda: noisy), truth, np.random.default_rng(8),
-                 post=False)  # fmt: skip
+    loud = drive(
+        RobotPolicy(LOOSE, NOMINAL, fleet=lambda: noisy),
+        truth,
+        np.random.default_rng(8),
+        post=False,
+    )
     assert loud.driving_s() > quiet.driving_s()
     assert loud.estimate.se[2] <= LOOSE.target_se_half_wheelbase_mm
     assert loud.summary()["fleet_noise"]["umbmark"]["position_sd_mm"] == 2.2
