@@ -153,9 +153,7 @@ class Pool:
 
     def noise(self) -> FN.FleetNoise:
         if self._noise is None:
-            fits = [f for fs, _ in self.taught.values() for f in fs]
-            res = [x for _, xs in self.taught.values() for x in xs]
-            self._noise = FN.pooled(fits, res, self.stated, start=self._last)
+            self._noise = FN.pooled(self.taught.values(), self.stated, start=self._last)
             self._last = self._noise
         return self._noise
 

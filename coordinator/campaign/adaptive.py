@@ -99,17 +99,14 @@ class AdaptiveWalk:
         self.settings = settings or settings_of(runner)
         self.stated = attended_noise(self.settings)
         self.lock = threading.Lock()
-        #: each robot's latest contribution to the pool (its fits and UMBmark residuals)
-        self.taught: dict[str, tuple[list[FN.BlockFit], list[FN.UmbmarkResidual]]] = {}
+        #: each robot's latest contribution to the pool
+        self.taught: dict[str, FN.Contribution] = {}
         self._pooled: FN.FleetNoise | None = None
         self._last: FN.FleetNoise | None = None
         for rid in runner.robots:  # a resumed campaign's robots that taught the fleet already
             note = runner.store.notes(runner.cid, rid).get(FLEET_NOISE_NOTE)
             if note:
-                self.taught[rid] = (
-                    msgspec.convert(note["fits"], list[FN.BlockFit]),
-                    msgspec.convert(note["umbmark"], list[FN.UmbmarkResidual]),
-                )
+                self.taught[rid] = msgspec.convert(note, FN.Contribution)
 
     def install(self) -> AdaptiveWalk:
         self.r.walk = self.walk
@@ -119,21 +116,18 @@ class AdaptiveWalk:
         """The fleet's noise as pooled so far (refitted when a robot joined the pool)."""
         with self.lock:
             if self._pooled is None:
-                fits = [f for fs, _ in self.taught.values() for f in fs]
-                res = [x for _, xs in self.taught.values() for x in xs]
-                self._pooled = FN.pooled(fits, res, self.stated, start=self._last)
+                self._pooled = FN.pooled(self.taught.values(), self.stated, start=self._last)
                 self._last = self._pooled
             return self._pooled
 
     def teach(self, rid: str, policy: RobotPolicy, final: bool = False) -> None:
         """Replace the robot's contribution to the pool by its latest fit (``final``: its
         estimate is stored; then the store keeps it too, for a resume)."""
-        fits, res = policy.contribution(rid)
+        got = policy.contribution(rid)
         if final:
-            body = {"fits": msgspec.to_builtins(fits), "umbmark": msgspec.to_builtins(res)}
-            self.r.store.put_note(self.r.cid, rid, FLEET_NOISE_NOTE, body)
+            self.r.store.put_note(self.r.cid, rid, FLEET_NOISE_NOTE, msgspec.to_builtins(got))
         with self.lock:
-            self.taught[rid] = (fits, res)
+            self.taught[rid] = got
             self._pooled = None
 
     # --- one robot ---------------------------------------------------------------------------

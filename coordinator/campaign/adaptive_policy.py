@@ -183,8 +183,19 @@ class RobotPolicy:
     def driving_s(self, post: bool | None = None) -> float:
         return sum(r.seconds for r in self.runs if post is None or r.post == post)
 
-    def campaign(self) -> RobotRuns:
+    def raw_campaign(self) -> RobotRuns:
+        """The runs before the parameters changed, as recorded."""
         return merge([r for r in self.runs if not r.post])
+
+    def campaign(self) -> RobotRuns:
+        """The estimator's input: :meth:`raw_campaign` with the strip's length at the fleet's
+        strip-over-circuit print ratio (:meth:`~FN.FleetNoise.strip_scale`)."""
+        camp = self.raw_campaign()
+        k = self.fleet().strip_scale()
+        if k == 1.0 or not camp.linears:
+            return camp
+        lin = tuple(msgspec.structs.replace(x, strip_mm=x.strip_mm * k) for x in camp.linears)
+        return msgspec.structs.replace(camp, linears=lin)
 
     def current_model(self) -> tuple[NoiseModel, dict[str, float]]:
         """(noise model, block scales) now: the estimate's, else the fleet's."""
@@ -464,22 +475,33 @@ class RobotPolicy:
         return entry
 
     # --- the record --------------------------------------------------------------------------
-    def contribution(self, robot: str) -> tuple[list[FN.BlockFit], list[FN.UmbmarkResidual]]:
-        """What this robot adds to the fleet's pool once its estimate is final: every robot
-        teaches it, also one whose data did not fit the pool as it was (that is how the pool
-        learns that the stated model is wrong)."""
+    def contribution(self, robot: str) -> FN.Contribution:
+        """What this robot's latest fit teaches the fleet's pool: every robot teaches it, also
+        one whose data did not fit the pool as it was (that is how the pool learns that the
+        stated model is wrong). The strip offset is the recorded runs' (not corrected by the
+        pool's ratio, which it measures)."""
         est = self.estimate
         if est is None:
-            return [], []
+            return FN.Contribution(robot=robot)
         noise, _ = self.current_model()
-        res = FN.umbmark_residuals(robot, self.campaign(), est.values, est.cov, noise)
-        fits = [f for f in FN.block_fits(robot, est.info) if f.data_type in FN.FACTOR_TYPES]
-        return fits, res
+        return FN.Contribution(
+            robot=robot,
+            fits=[f for f in FN.block_fits(robot, est.info) if f.data_type in FN.FACTOR_TYPES],
+            umbmark=FN.umbmark_residuals(robot, self.campaign(), est.values, est.cov, noise),
+            strip=FN.strip_offset(robot, self.raw_campaign(), est.values, noise),
+        )
 
     def _model_summary(self) -> dict:
         noise, scale = self.current_model()
+        ratio = self.fleet().strip_ratio
         return {
             "block_scale": scale,
+            "strip_over_circuit": {
+                "value": ratio.value,
+                "se": ratio.se,
+                "robots": ratio.robots,
+                "applied": self.fleet().strip_scale(),
+            },  # fmt: skip
             "umbmark": {
                 "process_scale": noise.slip_var_per_mm / self.stated.slip_var_per_mm,
                 "position_sd_mm": noise.ruler_sd_mm,

@@ -48,11 +48,19 @@ preferentially when its χ² happened to be small (an interval too short exactly
 whose own data do not fit the fleet's model (:func:`robot_misfit`) is flagged and falls back to
 its own re-weighting.
 
-The print-scale term (``--track-scale-sd``) is shared by construction: one print serves the
-fleet, so its scale error is one draw for every robot — a bias common to the fleet, not noise
-each robot could average away. It is carried as a known term of every robot's covariance
-(:func:`odocal.coordinator.estimation.estimate.with_scale_uncertainty`) and the targets apply
-to the statistical part.
+The prints
+----------
+The strip and the circuit are printed separately; their scales differ by a print's error (the
+simulator: sd 0.1 % each), which the joint estimator, fitting both, turns into a mean-radius
+bias of up to that much (16 µm). Each robot measures the difference (:func:`strip_offset`: a
+linear run and a circuit's first straight are the same line-followed 500 mm), the fleet pools
+it (:func:`print_ratio`, inverse-variance), and once :data:`MIN_RATIO_ROBOTS` robots have, a
+robot's strip lengths are taken at the fleet's ratio (:meth:`FleetNoise.strip_scale`): the
+strip then measures in the circuit's units. The circuit's own scale against the truth cannot be
+measured by any robot (it scales every dimension together): it stays the known term
+``--track-scale-sd`` of every covariance
+(:func:`odocal.coordinator.estimation.estimate.with_scale_uncertainty`), a bias common to the
+fleet, and the targets apply to the statistical part.
 """
 
 from __future__ import annotations
@@ -66,12 +74,15 @@ from numpy.typing import ArrayLike
 from scipy import optimize, stats
 
 from odocal.coordinator.estimation import umbmark
+from odocal.coordinator.estimation.joint import JointProblem
 from odocal.coordinator.estimation.joint_umbmark import UmbmarkBlock
 from odocal.coordinator.estimation.numerics import central_jacobian, relative_steps
 from odocal.coordinator.estimation.records import NoiseModel, RobotRuns
 
 #: Data types whose variance factor is pooled (the joint estimator's blocks).
 FACTOR_TYPES = ("circuit", "linear")
+#: Robots that must have measured the strip-over-circuit ratio before it is used.
+MIN_RATIO_ROBOTS = 3
 #: Degrees of freedom (factors) and runs (UMBmark components) the stated model counts as.
 PRIOR_DOF = 20.0
 PRIOR_RUNS = 3.0
@@ -115,11 +126,45 @@ class UmbmarkNoise(msgspec.Struct, frozen=True, kw_only=True):
     robots: int = 0
 
 
+class StripOffset(msgspec.Struct, frozen=True, kw_only=True):
+    """One robot's :math:`\\bar r_{lin}/D - \\bar r_{s0}/d` (the strip's print scale over
+    the circuit's, minus 1) and its variance."""
+
+    robot: str
+    value: float
+    var: float
+
+
+class PrintRatio(msgspec.Struct, frozen=True, kw_only=True):
+    """The fleet's strip-over-circuit print scale and its standard error (1, NaN: none)."""
+
+    value: float = 1.0
+    se: float = math.nan
+    robots: int = 0
+
+
+class Contribution(msgspec.Struct, frozen=True, kw_only=True):
+    """What one robot's fit teaches the pool."""
+
+    robot: str
+    fits: list[BlockFit] = []
+    umbmark: list[UmbmarkResidual] = []
+    strip: StripOffset | None = None
+
+
 class FleetNoise(msgspec.Struct, frozen=True, kw_only=True):
-    """Everything a robot takes from the fleet: the factors and the UMBmark components."""
+    """Everything a robot takes from the fleet: the factors, the UMBmark components and the
+    strip's print scale against the circuit's."""
 
     factors: dict[str, Factor] = {}
     umbmark: UmbmarkNoise = UmbmarkNoise()
+    strip_ratio: PrintRatio = PrintRatio()
+
+    def strip_scale(self) -> float:
+        """The factor a strip's printed length is corrected by: the fleet's ratio once
+        :data:`MIN_RATIO_ROBOTS` robots measured it, else 1."""
+        r = self.strip_ratio
+        return r.value if r.robots >= MIN_RATIO_ROBOTS else 1.0
 
     def model(self, stated: NoiseModel | None = None) -> NoiseModel:
         """The stated model with the fleet's UMBmark components in it."""
@@ -231,16 +276,55 @@ def fit_umbmark(
                         robots=len({x.robot for x in residuals}))  # fmt: skip
 
 
+def strip_offset(
+    robot: str, campaign: RobotRuns, p: ArrayLike, noise: NoiseModel
+) -> StripOffset | None:
+    r"""One robot's strip-over-circuit offset at its estimate p: the mean linear residual per
+    mm of strip less the mean first-straight residual per mm of circuit (both are the same
+    line-followed 500 mm between two ticks, so their difference is the prints' scales' —
+    whatever p is, to first order), with its variance from the stated per-run variances."""
+    if not (campaign.linears and campaign.circuits):
+        return None
+    prob = JointProblem(RobotRuns(circuits=campaign.circuits, linears=campaign.linears), noise)
+    pp = np.asarray(p, dtype=float)
+    out = {}
+    for b in prob.blocks:
+        r, cov = b.residuals(pp[None])[0][:, 0], b.covariance(pp)[:, 0, 0]
+        length = np.array(
+            [x.straight_mm for x in campaign.circuits]
+            if b.name == "circuit"
+            else [x.strip_mm for x in campaign.linears]
+        )
+        out[b.name] = (float(np.mean(r / length)), float(np.sum(cov / length**2)) / len(r) ** 2)
+    (lin, v_lin), (circ, v_circ) = out["linear"], out["circuit"]
+    return StripOffset(robot=robot, value=lin - circ, var=v_lin + v_circ)
+
+
+def print_ratio(offsets: Iterable[StripOffset]) -> PrintRatio:
+    """The inverse-variance mean of the robots' offsets, as a ratio (the prints are the
+    fleet's: one value for every robot)."""
+    offs = [o for o in offsets if o.var > 0]
+    if not offs:
+        return PrintRatio()
+    w = np.array([1 / o.var for o in offs])
+    v = np.array([o.value for o in offs])
+    return PrintRatio(value=float(1 + w @ v / w.sum()), se=float(1 / math.sqrt(w.sum())),
+                      robots=len(offs))  # fmt: skip
+
+
 def pooled(
-    fits: Iterable[BlockFit],
-    residuals: Sequence[UmbmarkResidual] = (),
+    contributions: Iterable[Contribution],
     stated: NoiseModel | None = None,
     start: FleetNoise | None = None,
 ) -> FleetNoise:
-    """The fleet's noise from its robots' fits and UMBmark residuals (``start``: the
-    previous pool, where the UMBmark fit starts)."""
-    um = fit_umbmark(residuals, stated, start=start.umbmark if start is not None else None)
-    return FleetNoise(factors=pooled_factors(fits), umbmark=um)
+    """The fleet's noise from its robots' contributions (``start``: the previous pool, where
+    the UMBmark fit starts)."""
+    cs = list(contributions)
+    fits = [f for c in cs for f in c.fits]
+    res = [x for c in cs for x in c.umbmark]
+    um = fit_umbmark(res, stated, start=start.umbmark if start is not None else None)
+    ratio = print_ratio(c.strip for c in cs if c.strip is not None)
+    return FleetNoise(factors=pooled_factors(fits), umbmark=um, strip_ratio=ratio)
 
 
 def robot_misfit(fits: Iterable[BlockFit], fleet: FleetNoise) -> dict[str, float]:

@@ -102,3 +102,43 @@ def test_a_robot_noisier_than_the_fleet_is_flagged():
     est = joint_estimate(camp, noise=nz, scale="model")
     p = FN.robot_misfit(FN.block_fits("x", est.info), FN.pooled([]))
     assert p["circuit"] < 1e-3
+
+
+def _long_strip(seed: int, scale: float = 1.003):
+    """A synthetic robot whose strip is printed ``scale`` times its nominal 500 mm (the
+    records say 500 mm, as a user's would)."""
+    camp = synthetic.campaign(
+        np.random.default_rng(seed),
+        TRUTH,
+        design=msgspec.structs.replace(DESIGN, strip_mm=500 * scale),
+    )
+    lin = tuple(msgspec.structs.replace(x, strip_mm=500.0) for x in camp.linears)
+    return msgspec.structs.replace(camp, linears=lin)
+
+
+def test_the_fleet_measures_the_strip_over_circuit_print_ratio():
+    """10 robots on a strip printed 0.3 % long: the pooled ratio finds it within 2.5 se; the
+    joint estimate (model weights) on strips corrected by it has its mean radius back, the raw
+    one does not."""
+    nz = NoiseModel()
+    offsets, camps = [], []
+    for i in range(10):
+        camp = _long_strip(70 + i)
+        est = joint_estimate(camp, noise=nz, scale="model")
+        offsets.append(FN.strip_offset(f"r{i}", camp, est.values, nz))
+        camps.append(camp)
+    ratio = FN.print_ratio(offsets)
+    assert ratio.robots == 10 and ratio.se < 5e-4
+    assert ratio.value == pytest.approx(1.003, abs=2.5 * ratio.se)
+    fleet = FN.FleetNoise(strip_ratio=ratio)
+    assert fleet.strip_scale() == ratio.value
+    assert FN.FleetNoise(strip_ratio=msgspec.structs.replace(ratio, robots=2)).strip_scale() == 1.0
+    raw, fixed = [], []
+    for camp in camps:
+        lin = tuple(msgspec.structs.replace(x, strip_mm=500 * ratio.value) for x in camp.linears)
+        corrected = msgspec.structs.replace(camp, linears=lin)
+        raw.append(np.mean(joint_estimate(camp, noise=nz, scale="model").values[:2]))
+        fixed.append(np.mean(joint_estimate(corrected, noise=nz, scale="model").values[:2]))
+    mean_radius = np.mean(TRUTH[:2])
+    assert np.mean(raw) - mean_radius < -0.012  # −18 µm: pulled towards the long strip
+    assert abs(np.mean(fixed) - mean_radius) < 0.004  # +1 µm, per robot sd 3 µm
