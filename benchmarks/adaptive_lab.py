@@ -16,18 +16,15 @@ from __future__ import annotations
 
 import copy
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from odocal.agent.assembly import DIRECTION_CODE, PROCEDURE_CODE, RunAssembly
-from odocal.coordinator.campaign.adaptive_policy import (
-    AdaptiveSettings,
-    RobotPolicy,
-    attended_noise,
-)
+from odocal.coordinator.campaign.adaptive_policy import RobotPolicy
+from odocal.coordinator.campaign.adaptive_settings import AdaptiveSettings, attended_noise
 from odocal.coordinator.estimation import design as D
 from odocal.coordinator.estimation import fleet_noise as FN
 from odocal.coordinator.estimation.inputs import circuit_run, linear_run, umbmark_run
-from odocal.coordinator.estimation.records import NoiseModel, RobotRuns
+from odocal.coordinator.estimation.records import RobotRuns
 from odocal.schemas import bus as B
 from odocal.schemas import scenario as S
 from odocal.schemas import serial_protocol as sp
@@ -137,27 +134,6 @@ class Robot:
     stage: str = "calibration"  # calibration → placebo → post → done
 
 
-@dataclass
-class Pool:
-    """The fleet's noise pool, as the coordinator's walk keeps it: every robot's latest
-    contribution, refitted when asked after a change."""
-
-    stated: NoiseModel | None = None
-    taught: dict = field(default_factory=dict)
-    _noise: FN.FleetNoise | None = None
-    _last: FN.FleetNoise | None = None
-
-    def teach(self, rid: str, policy: RobotPolicy) -> None:
-        self.taught[rid] = policy.contribution(rid)
-        self._noise = None
-
-    def noise(self) -> FN.FleetNoise:
-        if self._noise is None:
-            self._noise = FN.pooled(self.taught.values(), self.stated, start=self._last)
-            self._last = self._noise
-        return self._noise
-
-
 def _next(robot: Robot) -> D.Choice | None:
     """The robot's next run, moving it through its stages as each one ends."""
     while robot.stage != "done":
@@ -173,9 +149,9 @@ def _next(robot: Robot) -> D.Choice | None:
 
 def run_adaptive(
     lab: SimLab, settings: AdaptiveSettings, wave: int, *, policy_class=RobotPolicy
-) -> tuple[dict[str, Robot], Pool]:
+) -> tuple[dict[str, Robot], FN.NoisePool]:
     """Every robot of ``lab`` through its adaptive campaign, ``wave`` robots at a time."""
-    pool, robots = Pool(stated=attended_noise(settings)), {}
+    pool, robots = FN.NoisePool(attended_noise(settings)), {}
     ids = list(lab.fleet.ids)
     for w in range(0, len(ids), wave):
         batch = {rid: Robot(policy_class(settings, lab.nominal, fleet=pool.noise))
@@ -203,17 +179,17 @@ def run_adaptive(
                 add = pol.add if rb.stage == "calibration" else pol.add_post
                 add(kind, got.record, params, got.seconds, got.result.run_id, why[rid])
                 if rb.stage == "calibration":
-                    pool.teach(rid, pol)
+                    pool.teach(pol.contribution(rid))
                 if rb.stage == "post" and rb.policy.test.decision != "undecided":
                     rb.stage = "done"
     return robots, pool
 
 
-def _start_post(lab: SimLab, pool: Pool, rid: str, rb: Robot) -> None:
+def _start_post(lab: SimLab, pool: FN.NoisePool, rid: str, rb: Robot) -> None:
     """Calibration over: teach the pool, set up the placebo (the datasheet parameters
     "applied" again, driven while they are still in force), then the real post phase."""
     pol = rb.policy
-    pool.teach(rid, pol)
+    pool.teach(pol.contribution(rid), final=True)
     rb.placebo = copy.deepcopy(pol)
     rb.placebo.start_post(placebo_params(lab.nominal))
     rb.applied = applied_params(lab.nominal, pol.estimate.values)

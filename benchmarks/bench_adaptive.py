@@ -44,11 +44,8 @@ import numpy as np
 from benchmarks import Figure, benchmark
 from benchmarks.adaptive_lab import SimLab, placebo_params, run_adaptive
 from benchmarks.bench_accuracy import simulate, truth_in_firmware_units
-from odocal.coordinator.campaign.adaptive_policy import (
-    AdaptiveSettings,
-    RobotPolicy,
-    attended_noise,
-)
+from odocal.coordinator.campaign.adaptive_policy import RobotPolicy
+from odocal.coordinator.campaign.adaptive_settings import AdaptiveSettings, attended_noise
 from odocal.coordinator.estimation import design as D
 from odocal.coordinator.estimation import sequential as SQ
 from odocal.coordinator.estimation import synthetic

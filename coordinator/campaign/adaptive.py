@@ -32,11 +32,8 @@ import threading
 
 import msgspec
 
-from odocal.coordinator.campaign.adaptive_policy import (
-    AdaptiveSettings,
-    RobotPolicy,
-    attended_noise,
-)
+from odocal.coordinator.campaign.adaptive_policy import RobotPolicy
+from odocal.coordinator.campaign.adaptive_settings import AdaptiveSettings, attended_noise
 from odocal.coordinator.campaign.plan import TRACK_OF, RunSpec
 from odocal.coordinator.campaign.runner import CampaignRunner, RobotFailed
 from odocal.coordinator.estimation import design as D
@@ -99,26 +96,20 @@ class AdaptiveWalk:
         self.settings = settings or settings_of(runner)
         self.stated = attended_noise(self.settings)
         self.lock = threading.Lock()
-        #: each robot's latest contribution to the pool
-        self.taught: dict[str, FN.Contribution] = {}
-        self._pooled: FN.FleetNoise | None = None
-        self._last: FN.FleetNoise | None = None
+        self.pool = FN.NoisePool(self.stated)
         for rid in runner.robots:  # a resumed campaign's robots that taught the fleet already
             note = runner.store.notes(runner.cid, rid).get(FLEET_NOISE_NOTE)
             if note:
-                self.taught[rid] = msgspec.convert(note, FN.Contribution)
+                self.pool.teach(msgspec.convert(note, FN.Contribution), final=True)
 
     def install(self) -> AdaptiveWalk:
         self.r.walk = self.walk
         return self
 
     def fleet(self) -> FN.FleetNoise:
-        """The fleet's noise as pooled so far (refitted when a robot joined the pool)."""
+        """The fleet's noise as pooled so far."""
         with self.lock:
-            if self._pooled is None:
-                self._pooled = FN.pooled(self.taught.values(), self.stated, start=self._last)
-                self._last = self._pooled
-            return self._pooled
+            return self.pool.noise()
 
     def teach(self, rid: str, policy: RobotPolicy, final: bool = False) -> None:
         """Replace the robot's contribution to the pool by its latest fit (``final``: its
@@ -127,8 +118,7 @@ class AdaptiveWalk:
         if final:
             self.r.store.put_note(self.r.cid, rid, FLEET_NOISE_NOTE, msgspec.to_builtins(got))
         with self.lock:
-            self.taught[rid] = got
-            self._pooled = None
+            self.pool.teach(got, final)
 
     # --- one robot ---------------------------------------------------------------------------
     def walk(self, rid: str) -> None:

@@ -7,6 +7,7 @@ why each is what it is.
 from __future__ import annotations
 
 import argparse
+from typing import Any, Protocol
 
 from odocal.coordinator.campaign.plan import CampaignConfig
 
@@ -51,7 +52,13 @@ def parse_sides(text: str) -> tuple[int, ...]:
     return sides
 
 
-def add_arguments(c: argparse._ArgumentGroup) -> None:
+class Options(Protocol):
+    """What the options are added to: a parser or one of its argument groups."""
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> Any: ...
+
+
+def add_arguments(c: Options) -> None:
     """The adaptive options, in ``run-fleet``'s campaign group."""
     d = CampaignConfig()
     c.add_argument(

@@ -36,6 +36,12 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
+from odocal.coordinator.campaign.adaptive_settings import (
+    AdaptiveSettings,
+    DoneRun,
+    attended_noise,
+    merge,
+)
 from odocal.coordinator.estimation import design as D
 from odocal.coordinator.estimation import fleet_noise as FN
 from odocal.coordinator.estimation import sequential as SQ
@@ -44,7 +50,6 @@ from odocal.coordinator.estimation.estimate import with_scale_uncertainty
 from odocal.coordinator.estimation.joint import joint_estimate
 from odocal.coordinator.estimation.records import (
     PARAM_NAMES,
-    CampaignDesign,
     DimensionEstimate,
     NoiseModel,
     RobotRuns,
@@ -55,70 +60,6 @@ from odocal.schemas.params import RobotParams
 #: A robot whose own χ² of a data type has a p-value below this under the fleet's factor is
 #: not the fleet's: it is re-weighted by its own data (``scale="groups"``).
 MISFIT_P = 1e-3
-
-
-class AdaptiveSettings(msgspec.Struct, frozen=True, kw_only=True):
-    """Targets, error rates, budgets and what may be chosen (README: the defaults' reasons)."""
-
-    target_se_radius_mm: float | None = None
-    target_se_half_wheelbase_mm: float | None = None
-    study: CampaignDesign = CampaignDesign()
-    alpha: float = 0.01
-    beta: float = 0.05
-    budget_s: float = 900.0
-    post_budget_s: float = 180.0
-    circuit_mm: float = 500.0
-    strip_mm: float | None = 500.0
-    sides_mm: tuple[float, ...] = (500.0, 200.0, 100.0)
-    laps: tuple[int, ...] = (1, 2, 4)
-    arc_radius_mm: float = 150.0
-    track_scale_sd: float = 0.001
-    durations: D.DurationModel = D.DurationModel()
-    #: where a person puts the robot down on the printed start mark (1 sd per axis, and in
-    #: heading): part of every attended UMBmark's measured end pose, not in the stated model
-    placement_sd_mm: float = 2.0
-    placement_heading_sd_deg: float = 1.0
-
-    @property
-    def given(self) -> np.ndarray:
-        """The targets given (NaN: the study mode's precision for that parameter)."""
-        r, h = self.target_se_radius_mm, self.target_se_half_wheelbase_mm
-        return D.target_vector(math.nan if r is None else r, math.nan if h is None else h)
-
-
-def attended_noise(settings: AdaptiveSettings, noise: NoiseModel | None = None) -> NoiseModel:
-    """The stated model with the placement in the UMBmark measurement: an end pose is measured
-    from the printed start mark, so the robot's start error adds to the ruler's and the
-    gauge's (what the fleet's UMBmark components start from)."""
-    nz = noise or NoiseModel()
-    return msgspec.structs.replace(
-        nz,
-        ruler_sd_mm=math.hypot(nz.ruler_sd_mm, settings.placement_sd_mm),
-        angle_gauge_sd_rad=math.hypot(
-            nz.angle_gauge_sd_rad, math.radians(settings.placement_heading_sd_deg)
-        ),
-    )
-
-
-@dataclass
-class DoneRun:
-    """A run the policy was told of: its kind, record, parameters in force, robot seconds."""
-
-    kind: D.RunKind
-    record: RobotRuns
-    in_force: RobotParams
-    seconds: float
-    run_id: str = ""
-    post: bool = False
-
-
-def merge(runs: list[DoneRun]) -> RobotRuns:
-    """One robot's records as one estimator input."""
-    return RobotRuns(
-        circuits=tuple(c for r in runs for c in r.record.circuits),
-        linears=tuple(x for r in runs for x in r.record.linears),
-        umbmarks=tuple(u for r in runs for u in r.record.umbmarks),
-    )
 
 
 def _rounded(xs, digits: int = 6) -> list[float]:

@@ -340,3 +340,27 @@ def robot_misfit(fits: Iterable[BlockFit], fleet: FleetNoise) -> dict[str, float
         x = f.chi2 / scale.get(f.data_type, 1.0)
         out[f.data_type] = float(stats.chi2.sf(x, f.dof))
     return out
+
+
+class NoisePool:
+    """The fleet's pool as a campaign keeps it: each robot's latest contribution, refitted
+    when asked once ``refit_every`` contributions changed since the last fit, or a robot's
+    final one arrived (the fit is cheap but the contributions arrive after every run). Not
+    thread-safe: a campaign's walk holds its own lock around it."""
+
+    def __init__(self, stated: NoiseModel | None = None, refit_every: int = 10) -> None:
+        self.stated = stated
+        self.refit_every = refit_every
+        self.taught: dict[str, Contribution] = {}
+        self._fit: FleetNoise | None = None
+        self._pending = 0
+
+    def teach(self, contribution: Contribution, final: bool = False) -> None:
+        self.taught[contribution.robot] = contribution
+        self._pending = self.refit_every if final else self._pending + 1
+
+    def noise(self) -> FleetNoise:
+        if self._fit is None or self._pending >= self.refit_every:
+            self._fit = pooled(self.taught.values(), self.stated, start=self._fit)
+            self._pending = 0
+        return self._fit

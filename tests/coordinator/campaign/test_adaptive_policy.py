@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from odocal.coordinator.campaign import adaptive_options as AO
-from odocal.coordinator.campaign.adaptive_policy import AdaptiveSettings, RobotPolicy
+from odocal.coordinator.campaign.adaptive_policy import RobotPolicy
+from odocal.coordinator.campaign.adaptive_settings import AdaptiveSettings
 from odocal.coordinator.estimation import design as D
 from odocal.coordinator.estimation import fleet_noise as FN
 from odocal.coordinator.estimation.records import default_nominal
