@@ -14,6 +14,7 @@ import zenoh
 
 from odocal import commandline
 from odocal.agent import zsession
+from odocal.coordinator.campaign import adaptive_options
 from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.recording.sinks import add_rerun_arguments
 from odocal.coordinator.results.export import (
@@ -120,6 +121,7 @@ def _campaign_options(c) -> None:
         "chains every run itself and measures its UMBmarks on the pose target; a person is "
         "asked again only for a run the robot cannot start itself (line or target lost)",
     )
+    adaptive_options.add_arguments(c)
     c.add_argument(
         "--station-approach",
         type=int,
