@@ -19,6 +19,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from odocal.agent import zsession
+from odocal.coordinator.campaign.adaptive import AdaptiveWalk
 from odocal.coordinator.campaign.hands_off import HandsOffWalk
 from odocal.coordinator.campaign.measure_ack import MeasurementDesk
 from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
@@ -221,13 +222,15 @@ def _run_fleet(args) -> int:
         # hands-off, a placed robot waits for its button: the runs before it start by themselves
         button = config.hands_off or not args.no_button
         operator = AutoOperator() if unattended else TerminalOperator(button=button)
-        view = _live_view(args, store, cid, config, robots, operator)
+        view = _live_view(args, store, cid, config, robots, operator, stack)
         runner = CampaignRunner(
             store, fb, cid, fleet, robots, config, operator=operator, truths=truths,
             on_change=view.update if view is not None else None,
         )  # fmt: skip
         if config.hands_off:
             HandsOffWalk(runner).install()
+        elif config.adaptive:
+            AdaptiveWalk(runner).install()
         signals.stop = runner.abort
         stack.callback(MeasurementDesk(store, fb, cid).close)  # after the runner: it reads back
         recorder = recorder_from_args(args, cid, out_dir, robots=robots)
@@ -236,8 +239,6 @@ def _run_fleet(args) -> int:
         if args.resume:
             viz.replay(store, cid)  # the runs done before: the new fleet.rrd holds every run
         viz.attach(fb)
-        if view is not None:
-            stack.enter_context(view)
         if sim is not None:
             # once every run is done and stored the simulated fleet is not needed for the
             # outputs (its idle clock would only compete with them for the CPU)
@@ -256,9 +257,10 @@ def _run_fleet(args) -> int:
         return _finish(results, viz, out_dir, cid, robots)
 
 
-def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, operator):
-    """The terminal display (``commands.live_view``), or None: ``--quiet``, no terminal. Its
-    ETA counts a person's times unless nobody is asked; a prompt pauses it."""
+def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, operator, stack):
+    """The terminal display (``commands.live_view``), on until ``stack`` closes, or None:
+    ``--quiet``, no terminal. Its ETA counts a person's times unless nobody is asked; a prompt
+    pauses it."""
     if args.quiet or not sys.stderr.isatty():
         return None
     from odocal.coordinator.campaign.schedule import NO_PEOPLE
@@ -270,7 +272,7 @@ def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, ope
     view = campaign_view(config, robots, cid, lab, done)
     if isinstance(operator, TerminalOperator):
         operator.around_prompt = view.paused
-    return view
+    return stack.enter_context(view)
 
 
 def _finish(results: dict, viz: CampaignRerun, out_dir: Path, cid: str, robots: list[str]) -> int:

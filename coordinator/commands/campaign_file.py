@@ -80,6 +80,13 @@ class CampaignFile(
     fleet_spread: FleetSpread | None = None
     no_button: bool | None = None
     unattended: bool | None = None
+    # adaptive (campaign/adaptive_options.py checks the cross-field rules)
+    adaptive: bool | None = None
+    target_se: str | None = None
+    alpha: Annotated[float, msgspec.Meta(gt=0.0, lt=0.5)] | None = None
+    adaptive_budget: Annotated[float, msgspec.Meta(gt=0.0, le=86400.0)] | None = None
+    post_budget: Annotated[float, msgspec.Meta(gt=0.0, le=86400.0)] | None = None
+    umbmark_sides: str | None = None
     # the lab's times (plan, and run-fleet's ETA)
     people: Annotated[int, msgspec.Meta(ge=1, le=100)] | None = None
     place_s: Seconds | None = None
@@ -108,7 +115,8 @@ SECTIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("the campaign (run-fleet --help says what each key means)", (
         "linear-runs", "umbmark-runs", "umbmark-laps", "circuit-runs", "speed", "telemetry-ms",
         "max-attempts", "run-timeout", "estimator", "no-post", "hands-off", "station-approach",
-        "track-scale", "track-scale-sd", "no-button", "unattended", "tracks", "fleet-spread")),
+        "track-scale", "track-scale-sd", "no-button", "unattended", "tracks", "fleet-spread",
+        "adaptive", "target-se", "alpha", "adaptive-budget", "post-budget", "umbmark-sides")),
     ("the lab's times, s (plan, and run-fleet's ETA)", ("people", "place-s", "measure-s")),
     ("outputs", ("out-dir", "store", "quiet", "rerun", "rerun-path", "rerun-url", "rerun-bind",
                  "rerun-port", "rerun-web-port")),

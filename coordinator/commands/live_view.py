@@ -99,8 +99,9 @@ def table(states: dict[str, RobotState], room: int) -> Table | None:
     for rid, st in shown:
         now = st.run + (f" (try {st.attempt})" if st.attempt > 1 else "")
         style = "red" if st.phase == "failed" else ("green" if st.phase == "calibrated" else "")
-        t.add_row(rid, st.phase, f"{min(st.done + bool(st.run), st.total)}/{st.total}", now,
-                  st.track, str(st.attempts), st.problem, style=style)  # fmt: skip
+        i = st.done + bool(st.run)
+        run = f"{min(i, st.total)}/{st.total}" if st.total else str(i)  # adaptive: no N ahead
+        t.add_row(rid, st.phase, run, now, st.track, str(st.attempts), st.problem, style=style)
     if more:
         t.add_row(f"… {more} more robots (a taller terminal shows them)", style="dim")
     return t
@@ -221,6 +222,8 @@ def campaign_view(
     config: CampaignConfig, robots: list[str], campaign_id: str, lab: LabTimes, done: list[str]
 ) -> LiveView:
     """The display of one campaign, its ETA from the plan of ``robots`` (``done``: the runs
-    over before a resume)."""
+    over before a resume); no ETA adaptive (nothing is planned ahead)."""
+    if config.adaptive:
+        return LiveView(None)
     plan = schedule(config, robots, lab, campaign_id=campaign_id)
     return LiveView(Eta(plan, done=done))

@@ -195,6 +195,12 @@ def document(plan: Schedule) -> dict:
 def run(args) -> int:
     """The ``plan`` command."""
     cfg = config_from_args(args)
+    if cfg.adaptive:
+        raise ValueError(
+            "--adaptive chooses each run as it is driven, so there is no schedule to plan; its "
+            f"driving is at most --adaptive-budget + --post-budget ({cfg.adaptive_budget_s:g} + "
+            f"{cfg.adaptive_post_budget_s:g} s) per robot"
+        )
     robots = plan_robots(args)
     plan = schedule(cfg, robots, lab_from_args(args))
     print(json.dumps(document(plan), indent=1) if args.json else render(plan))

@@ -11,6 +11,8 @@ from odocal.coordinator.campaign.schedule import DEFAULT_LAB, LabTimes
 
 def config_from_args(args) -> CampaignConfig:
     """The campaign's knobs from ``run-fleet``'s (or ``plan``'s) options."""
+    from odocal.coordinator.campaign.adaptive_options import config_fields
+
     spread = parse_fleet_spread(args.fleet_spread or "")
     return CampaignConfig(
         linear_runs=args.linear_runs,
@@ -30,6 +32,7 @@ def config_from_args(args) -> CampaignConfig:
         fleet_spread_half_wheelbase_mm=spread[1],
         hands_off=args.hands_off,
         station_approach_mm=args.station_approach,
+        **config_fields(args),
     )
 
 
