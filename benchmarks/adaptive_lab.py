@@ -18,6 +18,7 @@ import copy
 from collections import defaultdict
 from dataclasses import dataclass
 
+from benchmarks.bench_accuracy import write_params
 from odocal.agent.assembly import DIRECTION_CODE, PROCEDURE_CODE, RunAssembly
 from odocal.coordinator.campaign.adaptive_policy import RobotPolicy
 from odocal.coordinator.campaign.adaptive_settings import AdaptiveSettings, attended_noise
@@ -105,15 +106,7 @@ class SimLab:
 
     def write_params(self, params: dict[str, RobotParams]) -> None:
         """``ParamsSet`` to each robot; the ``Params`` read back must be what was sent."""
-        fleet = self.fleet
-        for rid, p in params.items():
-            fleet.read(rid)
-            fleet.send(rid, sp.ParamsSet(seq=0, **sp.params_to_wire(p)))
-        fleet.step(2)
-        for rid, p in params.items():
-            back = [m for m in sp.FrameDecoder().feed(fleet.read(rid)) if isinstance(m, sp.Params)]
-            if not back or sp.params_from_wire(back[-1]).dimensions() != p.dimensions():
-                raise RuntimeError(f"{rid}: parameters not stored: {back}")
+        write_params(self.fleet, params)
 
 
 def applied_params(nominal: RobotParams, values) -> RobotParams:

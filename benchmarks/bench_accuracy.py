@@ -140,7 +140,7 @@ def _drive_phase(
     return base + len(specs[fleet.ids[0]]) * stride
 
 
-def _write_params(fleet: Fleet, params: dict[str, RobotParams]) -> None:
+def write_params(fleet: Fleet, params: dict[str, RobotParams]) -> None:
     """``ParamsSet`` to every robot; check the ``Params`` read back from EEPROM."""
     for rid, p in params.items():
         fleet.read(rid)
@@ -213,7 +213,7 @@ def simulate(
     t2 = time.perf_counter()
     fc.seconds = {"simulate_baseline_calibration": t1 - t0, "estimate": t2 - t1}
     if post:
-        _write_params(fleet, fc.applied)
+        write_params(fleet, fc.applied)
         _drive_phase(fc, "post", fc.applied, base)
         fc.seconds["simulate_post"] = time.perf_counter() - t2
     return fc
