@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
+import threading
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -69,7 +70,15 @@ class MeasurementDesk:
 
     Construct it after the campaign's runner (hooks run in the order they were added: the
     runner's stores, this one reads back). :attr:`answered` counts the answers by code
-    (``stored`` for the stored ones). :meth:`close` undeclares its subscriber.
+    (``stored`` for the stored ones). :meth:`close` undeclares its subscriber and sends what
+    is still queued.
+
+    The answers are published from the desk's own thread, never from the Zenoh callback that
+    received the measurement: a reliable (BLOCK) put from inside the coordinator's ordered
+    subscriber, which also matches ``robot/*/measure_ack``, waits for room in that very
+    subscriber's queue, which only its own callback empties. With a burst of telemetry queued
+    the callback stalls, and every sample behind it (query replies included: the coordinator's
+    ``RunCmd`` timed out for 5 s at a time, robot after robot, at 100 robots) waits too.
     """
 
     def __init__(self, store: Store, fleet_bus: FleetBus, campaign_id: str) -> None:
@@ -78,14 +87,28 @@ class MeasurementDesk:
         self.cid = campaign_id
         self.answered: Counter[str] = Counter()
         self._decoder = B.BusDecoder("coordinator measure_ack")
+        self._acks: queue.Queue[B.MeasurementAck | None] = queue.Queue()
+        self._sender = threading.Thread(target=self._send, name="measure-ack", daemon=True)
+        self._sender.start()
         fleet_bus.on_measurement.append(self._on_measurement)
         self._sub = fleet_bus.session.declare_subscriber(
             fleet_bus.keys.all_robots("measure"), self._on_raw
         )
 
     def close(self) -> None:
+        """Undeclare the subscriber; publish the answers still queued (idempotent)."""
         with contextlib.suppress(zenoh.ZError):
             self._sub.undeclare()
+        if self._sender.is_alive():
+            self._acks.put(None)
+            self._sender.join(5.0)
+
+    def _send(self) -> None:
+        while (ack := self._acks.get()) is not None:
+            try:
+                self.bus.client.publish_measurement_ack(ack)
+            except Exception:  # noqa: BLE001 - one failed answer must not stop the others
+                log.exception("measure_ack: publishing the answer for %s failed", ack.run_id)
 
     def _ours(self, run_id: object) -> bool:
         return isinstance(run_id, str) and run_id.startswith(self.cid + ".")
@@ -126,7 +149,7 @@ class MeasurementDesk:
         )  # fmt: skip
         self.answered[code or status] += 1
         log.info("measurement %s %s: %s %s %s", robot, run_id, status, code, reason)
-        self.bus.client.publish_measurement_ack(ack)
+        self._acks.put(ack)  # published by :meth:`_send` (see the class docstring)
 
 
 def _loose(data: bytes) -> dict:

@@ -101,3 +101,41 @@ def test_what_the_command_refuses_to_send_is_answered_too(coordinator) -> None:
     finally:
         client.close()
         Z.close_session(session)
+
+
+def test_answers_do_not_stall_the_coordinators_subscriber(coordinator) -> None:
+    """A burst of telemetry queued behind a measurement: the answer (a reliable put that the
+    coordinator's own ``robot/*/*`` subscriber also receives) must not wait inside that
+    subscriber's callback for room in its own full queue, or nothing behind it is handled."""
+    endpoint, _, desk = coordinator
+    seen: list[int] = []
+    hook = lambda b: (time.sleep(0.001), seen.append(b.batch_seq))  # noqa: E731 - a slow hook
+    desk.bus.on_telemetry.append(hook)
+    session = Z.open_session(Z.make_config(connect=[endpoint], listen=[]))
+    client = BC.BusClient(session, FLEET, name="burst")
+    acks: queue.Queue[bus.MeasurementAck] = queue.Queue()
+    client.subscribe("measure_ack", bus.MeasurementAck, acks.put)
+    try:
+        meas = client.publisher(client.keys.measure("A"), bus.Measurement)
+        zero = [0.0]
+        batch = dict(robot_id="A", t_ms=[1], counts_left=[0], counts_right=[0], x_mm=zero,
+                     y_mm=zero, theta_rad=zero, sensors=[[0, 0, 0, 0, 0]])  # fmt: skip
+        reliable = BC.TypedPublisher(session, client.keys.telemetry("A"), bus.TelemetryBatch, True)
+        assert reliable.wait_matching(10) and meas.wait_matching(10)
+        for k in range(1500):  # reliable, so none is dropped on the way
+            if k == 300:
+                assert meas.put(bus.Measurement(
+                    robot_id="A", run_id=f"{CID}.A.post.umbmark.ccw.09", x_mm=1.0, y_mm=1.0,
+                    theta_deg=0.0, source="operator", t_unix_s=time.time()))  # fmt: skip
+            reliable.put(bus.TelemetryBatch(batch_seq=k, **batch))
+        ack = wait_for(acks, lambda a: a.run_id.endswith("ccw.09"), timeout=20)
+        assert ack.code == "unknown_run"
+        deadline = time.monotonic() + 20
+        while len(seen) < 1500 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(seen) == 1500
+        reliable.undeclare()
+    finally:
+        desk.bus.on_telemetry.remove(hook)
+        client.close()
+        Z.close_session(session)
