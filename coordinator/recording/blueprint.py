@@ -5,14 +5,14 @@ Paths (millimetres, seconds; the floor is drawn y up)::
     tracks/<kind>/<n>                      printed track placed on the floor (static transform)
     tracks/<kind>/<n>/{outline,centreline,ticks,marks,label}
     fleet/<robot>/pose                     current pose (Points2D) + heading (Arrows2D), over time
-    fleet/<robot>/runs/<run_id>/odometry   the run's odometry trajectory, one LineStrips2D (its
-                                           label, on hover: robot, run, phase, procedure, ...)
-    fleet/<robot>/runs/<run_id>/truth      the true trajectory (simulation only)
-    fleet/<robot>/runs/<run_id>/ticks      where the ticks were detected (Points2D)
-    fleet/<robot>/signals/sensors/dn1..dn5 line-sensor readings (Scalars)
+    fleet/<robot>/runs/<run_id>            the run: its true trajectory (simulation) and its
+                                           odometry, the two strips of one LineStrips2D (label,
+                                           on hover: robot, run, phase, procedure, ...), and
+                                           where the ticks were detected (Points2D)
+    fleet/<robot>/signals/sensors          line-sensor readings DN1..DN5 (Scalars, 5 per row)
     fleet/<robot>/signals/sensors/threshold, .../edges   detection threshold, rising edges used
-    fleet/<robot>/signals/wheel_speed/{left,right}       wheel speeds, mm/s
-    fleet/<robot>/signals/counts/{left,right}            cumulative encoder counts
+    fleet/<robot>/signals/wheel_speed      wheel speeds left, right (mm/s)
+    fleet/<robot>/signals/counts           cumulative encoder counts left, right
     results/umbmark/<phase>/<robot>/<dir>  UMBmark end points [x, y] (mm), ``.../cg`` centre of
                                            gravity
     results/linear/<phase>                 mean linear error per robot (BarChart), ``table``
@@ -21,8 +21,8 @@ Paths (millimetres, seconds; the floor is drawn y up)::
 
 Timelines: ``sim_time`` (duration, seconds since the campaign's start — simulated time in
 simulation, the coordinator's clock on real robots) and ``run`` (sequence: the run id; on the
-trajectories, ticks and pose only — the series are on ``sim_time``). Every series ends each run
-with one NaN row (drawn as a gap, so runs are not joined).
+runs and the pose only — the series are on ``sim_time``). Every series ends each run with one
+NaN row (drawn as a gap, so runs are not joined). What of each run is kept: :mod:`.decimate`.
 
 The blueprint has three tabs: **Floor** (one 2D view of ``tracks/**`` and ``fleet/**``),
 **Signals** (per robot: line sensors with threshold and edges, wheel speeds, encoder counts, in
@@ -36,6 +36,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import rerun as rr
 import rerun.blueprint as rrb
 
 TIMELINE = "sim_time"
@@ -136,6 +137,14 @@ def _results() -> rrb.Container:
     )
 
 
+#: Styles of what the runs log without them (each component of a run's entity costs about
+#: 650 bytes of the file per run; the tracks and the pose marker set their own).
+FLOOR_DEFAULTS = [
+    rr.LineStrips2D.from_fields(radii=-1.0, draw_order=20.0, show_labels=False),
+    rr.Points2D.from_fields(radii=-4.0, draw_order=25.0),
+]
+
+
 def build_blueprint(
     robots: Sequence[str] = (),
     *,
@@ -162,6 +171,7 @@ def build_blueprint(
         origin="/",
         contents=["+ tracks/**", "+ fleet/**"],
         name="Floor",
+        defaults=FLOOR_DEFAULTS,
     )
     signals = _signals(list(robots)[:max_signal_robots], window_s)
     state = "collapsed" if collapse_side_panels else None

@@ -33,17 +33,16 @@ import rerun as rr
 from numpy.typing import ArrayLike
 
 from odocal.coordinator.recording.blueprint import RUN_TIMELINE, TIMELINE, build_blueprint
+from odocal.coordinator.recording.decimate import DEFAULT, FULL_RATE, Decimation
 from odocal.coordinator.recording.entities import (
-    RunSamples,
     annotation_context,
     layout_tracks,
     name_tracks,
     robot_entities,
-    run_entities,
-    series_columns,
     track_entities,
 )
 from odocal.coordinator.recording.results_view import results_entities
+from odocal.coordinator.recording.run_entities import RunSamples, run_entities, series_columns
 from odocal.coordinator.recording.sinks import SinkSpec, open_sinks, sink_from_args, stop_process
 
 APPLICATION_ID = "odocal"
@@ -73,12 +72,14 @@ class FleetRecorder:
     handle_sigterm
         If SIGTERM has the default action and this is the main thread, install a handler that
         exits normally (``SystemExit(143)``) so the ``.rrd`` tail and footer are written.
-    pose_every
-        Log every k-th sample of the current pose (trajectories always keep every sample).
+    decimation
+        What of each run is kept (:mod:`.decimate`): by default trajectories within 0.25 mm,
+        line sensors at full rate only around the tick crossings, the rest thinned;
+        :data:`~.decimate.FULL_RATE` keeps every sample (``--rerun-full-rate``).
     batch_samples
         Time series (pose, sensors, wheels, counts) are buffered per robot and sent in one
         ``send_columns`` per entity once a robot has this many samples pending (and at
-        :meth:`flush` / :meth:`close`). Default: 8,000 for ``save``, 0 (every run at once) for
+        :meth:`flush` / :meth:`close`). Default: 20,000 for ``save``, 0 (every run at once) for
         the live sinks ``serve`` and ``connect``. Trajectory strips are always sent at once.
     """
 
@@ -91,7 +92,7 @@ class FleetRecorder:
         strict: bool = False,
         handle_sigterm: bool = True,
         max_signal_robots: int = 6,
-        pose_every: int = 1,
+        decimation: Decimation = DEFAULT,
         batch_samples: int | None = None,
     ) -> None:
         self.campaign_id = str(campaign_id)
@@ -102,9 +103,9 @@ class FleetRecorder:
         self.server_pid: int | None = None
         self._strict = bool(strict)
         self._max_signal_robots = int(max_signal_robots)
-        self._pose_every = max(1, int(pose_every))
+        self.decimation = decimation
         live = sink.kind in ("serve", "connect")
-        self._batch_samples = (0 if live else 8000) if batch_samples is None else batch_samples
+        self._batch_samples = (0 if live else 20_000) if batch_samples is None else batch_samples
         self._pending: dict[str, list[RunSamples]] = {}
         self._pending_n: dict[str, int] = {}
         self._context_dirty = False
@@ -358,6 +359,7 @@ class FleetRecorder:
             wheel_speeds=wheel_speeds,
             counts=counts,
             placement=np.zeros(3) if place is None else place,
+            decimation=self.decimation,
         )
         if payload is None:
             return
@@ -387,7 +389,7 @@ class FleetRecorder:
         with self._lock:
             pending = self._pending.setdefault(robot, [])
             pending.append(samples)
-            count = self._pending_n[robot] = self._pending_n.get(robot, 0) + len(samples.t)
+            count = self._pending_n[robot] = self._pending_n.get(robot, 0) + samples.n
             if count < self._batch_samples:
                 return
             self._pending[robot], self._pending_n[robot] = [], 0
@@ -395,7 +397,7 @@ class FleetRecorder:
 
     def _send_series(self, robot: str, runs: list[RunSamples]) -> None:
         strict = self._strict or None
-        for path, indexes, columns in series_columns(robot, runs, self._pose_every):
+        for path, indexes, columns in series_columns(robot, runs):
             self._rec.send_columns(path, indexes=indexes, columns=columns, strict=strict)  # type: ignore[union-attr]
 
     def flush(self) -> None:
@@ -434,7 +436,14 @@ def recorder_from_args(
     strict: bool = False,
 ) -> FleetRecorder:
     """A :class:`FleetRecorder` for the parsed ``--rerun*`` options; prints where to look."""
-    rec = FleetRecorder(campaign_id, sink_from_args(args, out_dir), robots=robots, strict=strict)
+    full = bool(getattr(args, "rerun_full_rate", False))
+    rec = FleetRecorder(
+        campaign_id,
+        sink_from_args(args, out_dir),
+        robots=robots,
+        strict=strict,
+        decimation=FULL_RATE if full else DEFAULT,
+    )
     if rec.viewer_url:
         print(f"rerun: web viewer at {rec.viewer_url}", file=sys.stderr)
     elif rec.path is not None:

@@ -207,6 +207,13 @@ def add_rerun_arguments(
         f"(default: {default})",
     )
     g.add_argument("--rerun-path", type=Path, help="the .rrd file (default OUT/fleet.rrd)")
+    g.add_argument(
+        "--rerun-full-rate",
+        action="store_true",
+        help="record every sample (default: trajectories within 0.25 mm, line sensors at full "
+        "rate around the tick crossings, the other series thinned: a 100-robot campaign in "
+        "under 100 MB instead of 500)",
+    )
     g.add_argument("--rerun-url", default=DEFAULT_URL, help=f"viewer for connect ({DEFAULT_URL})")
     g.add_argument(
         "--rerun-bind",

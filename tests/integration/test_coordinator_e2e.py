@@ -21,6 +21,7 @@ from tests_support import SCENARIO_TWO as SCENARIO
 from tests_support import SHORT
 
 from odocal.agent import zsession
+from odocal.coordinator.recording.run_data import unpack
 from odocal.schemas import bus
 from odocal.schemas.keys import Keys
 
@@ -99,24 +100,29 @@ def test_run_fleet_sim_calibrates_every_robot(tmp_path):
 
 
 def _check_recording(out):
-    """The campaign's .rrd: every completed run's trajectory with about as many samples as its
-    duration and telemetry period imply; the results entities."""
+    """The campaign's .rrd: every completed run drawn, its truth and its odometry (thinned, from
+    its first to its last sample), its samples kept for a resume with about as many samples as
+    its duration and telemetry period imply; the results entities."""
     store = rr.chunk.RrdReader(out / "fleet.rrd").store()
     paths = set(store.schema().entity_paths())
     with sqlite3.connect(out / "odocal.sqlite") as c:
         rows = c.execute("SELECT run_id, robot_id, result FROM runs WHERE status='completed'")
         runs = [(rid, robot, bus.decode(blob, bus.RunResult)) for rid, robot, blob in rows]
+        kept = dict(c.execute("SELECT run_id, body FROM telemetry"))
     assert len(runs) == 2 * (4 + 4 + 6 + 4 + 4)
     for run_id, robot, res in runs:
         base = f"/fleet/{robot}/runs/{run_id}"
-        assert f"{base}/odometry" in paths and f"{base}/truth" in paths, base
-        chunks = [c for c in store.stream().filter(content=f"{base}/odometry").to_chunks()]
-        strips = [
-            c.to_record_batch().column("LineStrips2D:strips") for c in chunks if not c.is_static
-        ]
-        n = len(strips[0][0].as_py()[0])
+        assert base in paths, base
+        chunks = [c for c in store.stream().filter(content=base).to_chunks() if not c.is_static]
+        truth, odom = (np.array(s) for s in chunks[0].to_record_batch().column(
+            "LineStrips2D:strips")[0].as_py())  # fmt: skip
+        data = unpack(kept[run_id])
         expected = (res.t_end_ms - res.t_start_ms) / 100 + 1  # --telemetry-ms default 100
-        assert 0.8 * expected <= n <= expected + 3, (run_id, n, expected)
+        assert 0.8 * expected <= data.n <= expected + 3, (run_id, data.n, expected)
+        assert 2 <= len(odom) <= data.n and len(truth) >= 2
+        # the drawn path runs from the first sample to the last (placed on the floor: rotated)
+        drawn, moved = odom[-1] - odom[0], data.odom[-1, :2] - data.odom[0, :2]
+        assert abs(np.hypot(*drawn) - np.hypot(*moved)) < 0.01, run_id
     for robot in ("A", "B"):
         assert f"/fleet/{robot}/pose" in paths
     for name in ("dimensions", "statistics", "linear/baseline", "umbmark/baseline/A/cw"):

@@ -2,8 +2,9 @@
 from the store alone (issue 18).
 
 A real ``run-fleet --sim --rerun save`` is stopped with SIGINT once a few runs are done, then
-resumed: the resumed campaign's recording (read back from the ``.rrd``) draws the runs
-completed before the stop as well as after, each with every telemetry sample the store kept.
+resumed: the resumed campaign's recording (read back from the ``.rrd``; ``--rerun-full-rate``)
+draws the runs completed before the stop as well as after, each with every telemetry sample the
+store kept.
 Then ``report CAMPAIGN --rerun save`` writes a second recording from the store, which draws
 every completed run exactly as the live one did.
 """
@@ -51,7 +52,8 @@ def _stop_midway(tmp_path, scenario) -> str:
         lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
     )
     cmd = _coordinator("run-fleet", "--quiet", "--out", str(tmp_path / "out"), "--fleet", "e2e",
-                       "--sim", str(scenario), "--listen", endpoint, *SHORT)  # fmt: skip
+                       "--sim", str(scenario), "--listen", endpoint, "--rerun-full-rate",
+                       *SHORT)  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     try:
         seen = wait_for(progress, lambda p: p.runs_done >= 6, timeout=120)
@@ -67,19 +69,15 @@ def _stop_midway(tmp_path, scenario) -> str:
 
 
 def _drawn(path) -> dict[str, int]:
-    """Run id -> odometry samples drawn, for every run in the recording at ``path``."""
+    """Run id -> odometry samples drawn (the run's last strip), for every run in the recording
+    at ``path``."""
     store = rr.chunk.RrdReader(path).store()
     drawn = {}
     for p in store.schema().entity_paths():
-        parts = p.strip("/").split("/")  # fleet/<robot>/runs/<run id>/odometry
-        if (
-            len(parts) == 5
-            and parts[0] == "fleet"
-            and parts[2] == "runs"
-            and parts[4] == "odometry"
-        ):
+        parts = p.strip("/").split("/")  # fleet/<robot>/runs/<run id>
+        if len(parts) == 4 and parts[0] == "fleet" and parts[2] == "runs":
             chunks = [c for c in store.stream().filter(content=p).to_chunks() if not c.is_static]
-            strip = chunks[0].to_record_batch().column("LineStrips2D:strips")[0].as_py()[0]
+            strip = chunks[0].to_record_batch().column("LineStrips2D:strips")[0].as_py()[-1]
             drawn[parts[3]] = len(strip)
     return drawn
 
@@ -97,7 +95,8 @@ def test_a_resumed_campaigns_recording_holds_every_run_and_report_rebuilds_it(tm
     assert before <= set(kept)  # a clean stop keeps the samples of every run that completed
 
     resume = _coordinator("run-fleet", "--quiet", "--out", str(tmp_path / "out"), "--resume",
-                          cid, "--store", str(db), "--sim", str(scenario))  # fmt: skip
+                          cid, "--store", str(db), "--sim", str(scenario),
+                          "--rerun-full-rate")  # fmt: skip
     done = subprocess.run(resume, capture_output=True, text=True, timeout=300, env=ENV)
     assert done.returncode == 0, done.stdout + done.stderr
     with sqlite3.connect(db) as c:
@@ -114,7 +113,7 @@ def test_a_resumed_campaigns_recording_holds_every_run_and_report_rebuilds_it(tm
 
     report = subprocess.run(
         _coordinator("report", cid, "--store", str(db), "--out", str(tmp_path / "again"),
-                     "--rerun", "save"),  # fmt: skip
+                     "--rerun", "save", "--rerun-full-rate"),  # fmt: skip
         capture_output=True, text=True, timeout=120, env=ENV,
     )  # fmt: skip
     assert report.returncode == 0, report.stdout + report.stderr

@@ -9,6 +9,7 @@ import rerun as rr
 
 from odocal.coordinator.recording import campaign_view as CV
 from odocal.coordinator.recording.campaign_view import CampaignRerun
+from odocal.coordinator.recording.decimate import FULL_RATE
 from odocal.coordinator.recording.recorder import FleetRecorder
 from odocal.coordinator.recording.replay import rebuild
 from odocal.coordinator.recording.run_data import RunData, unpack
@@ -29,16 +30,18 @@ def _tel(run_id: str, t0: int, n: int, seq: int = 0) -> bus.TelemetryBatch:
 
 
 def _strips(path, entity: str) -> list[int]:
-    """Points of every strip logged at ``entity``, in order."""
+    """Points of the odometry (the last strip) of every row logged at ``entity``, in order."""
     store = rr.chunk.RrdReader(path).store()
     chunks = [c for c in store.stream().filter(content=entity).to_chunks() if not c.is_static]
     rows = [row for c in chunks for row in c.to_record_batch().column("LineStrips2D:strips")]
-    return [len(row.as_py()[0]) for row in rows]
+    return [len(row.as_py()[-1]) for row in rows]
 
 
 def test_each_attempt_is_drawn_with_its_own_samples_and_only_completed_ones_kept(tmp_path):
     kept: dict[str, bytes] = {}
-    rec = FleetRecorder("c-view", SinkSpec("save", path=tmp_path / "f.rrd"), strict=True)
+    rec = FleetRecorder(
+        "c-view", SinkSpec("save", path=tmp_path / "f.rrd"), strict=True, decimation=FULL_RATE
+    )
     view = CampaignRerun(rec, keep=kept.__setitem__)
     first = msgspec.structs.replace(RESULT, status="aborted", serial_run_id=1)
     view.on_telemetry(_tel(RESULT.run_id, 1000, 30))
@@ -50,7 +53,7 @@ def test_each_attempt_is_drawn_with_its_own_samples_and_only_completed_ones_kept
     data = unpack(kept[RESULT.run_id])
     assert data.n == 80 and data.t_ms[0] == 9000 and data.serial_run_id == RESULT.serial_run_id
     # both attempts drawn in the order they ended, each with its own samples
-    assert _strips(tmp_path / "f.rrd", f"/fleet/A/runs/{RESULT.run_id}/odometry") == [30, 80]
+    assert _strips(tmp_path / "f.rrd", f"/fleet/A/runs/{RESULT.run_id}") == [30, 80]
 
 
 def test_buffers_are_bounded(tmp_path):
@@ -80,8 +83,9 @@ def test_a_recording_rebuilt_from_the_store_draws_what_it_kept(tmp_path):
                 data = RunData.from_batches(result, [_tel(rid, 100_000 * k, 20 + k)])
                 assert store.put_telemetry(rid, data.pack())
         path = tmp_path / "again.rrd"
-        done = rebuild(FleetRecorder(cid, SinkSpec("save", path=path), strict=True, robots=["A"]),
-                       store, cid, {"robots": {}})  # fmt: skip
+        rec = FleetRecorder(cid, SinkSpec("save", path=path), strict=True, robots=["A"],
+                            decimation=FULL_RATE)  # fmt: skip
+        done = rebuild(rec, store, cid, {"robots": {}})
     assert done.logged == runs[:2] and done.missing == runs[2:]
     for k, rid in enumerate(runs[:2]):
-        assert _strips(path, f"/fleet/A/runs/{rid}/odometry") == [20 + k]
+        assert _strips(path, f"/fleet/A/runs/{rid}") == [20 + k]

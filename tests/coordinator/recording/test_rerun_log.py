@@ -15,6 +15,7 @@ import pytest
 import rerun as rr
 
 from odocal.coordinator.estimation.fleet import RobotDimensions
+from odocal.coordinator.recording.decimate import FULL_RATE
 from odocal.coordinator.recording.recorder import FleetRecorder, recording_id_for
 from odocal.coordinator.recording.sinks import (
     RerunSinkError,
@@ -129,14 +130,22 @@ def _log_campaign(rec: FleetRecorder, rng: np.random.Generator) -> list[dict]:
     return runs
 
 
-def _points_in_strip(store, path: str) -> int:
+def _strips(store, path: str) -> list[np.ndarray]:
+    """The strips of the one row logged at ``path`` (a run: truth first, odometry last)."""
     chunks = store.stream().filter(content=path).to_chunks()
     rows = [c.to_record_batch() for c in chunks if not c.is_static]
     col = [rb.column("LineStrips2D:strips") for rb in rows]
-    assert len(col) == 1 and len(col[0]) == 1, path  # one row: the whole strip
-    strips = col[0][0].as_py()
-    assert len(strips) == 1
-    return len(strips[0])
+    assert len(col) == 1 and len(col[0]) == 1, path  # one row: the whole run
+    return [np.array(s) for s in col[0][0].as_py()]
+
+
+def _series(store, path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Times (s) and values (rows, k) of a Scalars entity."""
+    chunks = [c for c in store.stream().filter(content=path).to_chunks() if not c.is_static]
+    tb = pa.Table.from_batches([c.to_record_batch() for c in chunks])
+    t = tb.column("sim_time").to_numpy().astype("timedelta64[ns]").astype(float) / 1e9
+    v = np.array(tb.column("Scalars:scalars").to_pylist(), float)
+    return t, v
 
 
 def _rows(store, path: str) -> int:
@@ -148,38 +157,86 @@ def _rows(store, path: str) -> int:
 def saved(tmp_path_factory):
     out = tmp_path_factory.mktemp("rerun")
     path = out / "fleet.rrd"
-    rec = FleetRecorder("c-test", SinkSpec("save", path=path), strict=True, robots=ROBOTS)
+    rec = FleetRecorder(
+        "c-test", SinkSpec("save", path=path), strict=True, robots=ROBOTS, decimation=FULL_RATE
+    )
     runs = _log_campaign(rec, np.random.default_rng(7))
     rec.close()
     rec.close()  # idempotent
     return path, runs
 
 
-def test_every_robot_has_its_trajectories(saved):
+def test_every_robot_has_its_trajectories_at_full_rate(saved):
     path, runs = saved
     reader = rr.chunk.RrdReader(path)
     (entry,) = reader.recordings()
     assert entry.recording_id == recording_id_for("c-test")
     store = reader.store()
-    paths = set(store.schema().entity_paths())
     for run in runs:
         base = f"/fleet/{run['robot']}/runs/{run['run_id']}"
-        n = len(run["t_s"])
-        assert {f"{base}/odometry", f"{base}/truth"} <= paths
-        assert (f"{base}/ticks" in paths) == (run["procedure"] != "umbmark")  # no ticks there
-        assert _points_in_strip(store, f"{base}/odometry") == n
-        assert _points_in_strip(store, f"{base}/truth") == len(run["truth_xyth"])
+        truth, odom = _strips(store, base)
+        assert len(odom) == len(run["t_s"]) and len(truth) == len(run["truth_xyth"])
+        chunk = store.stream().filter(content=base).to_chunks()[0].to_record_batch()
+        has_ticks = "Points2D:positions" in chunk.schema.names
+        assert has_ticks == (run["procedure"] != "umbmark")  # no ticks there
     for robot in ROBOTS:
-        n_total = sum(len(r["t_s"]) for r in runs if r["robot"] == robot)
-        n_runs = sum(r["robot"] == robot for r in runs)
+        mine = [r for r in runs if r["robot"] == robot]
+        n_total, n_runs = sum(len(r["t_s"]) for r in mine), len(mine)
         assert _rows(store, f"/fleet/{robot}/pose") == n_total
-        # series: every sample plus one NaN per run (the gap between runs)
-        for j in range(1, 6):
-            assert _rows(store, f"/fleet/{robot}/signals/sensors/dn{j}") == n_total + n_runs
+        # series: every sample plus one NaN per run (the gap between runs), k scalars a row
+        for group, k in (("sensors", 5), ("wheel_speed", 2), ("counts", 2)):
+            t, v = _series(store, f"/fleet/{robot}/signals/{group}")
+            assert v.shape == (n_total + n_runs, k) and np.isnan(v).all(axis=1).sum() == n_runs
+        t, v = _series(store, f"/fleet/{robot}/signals/sensors")
+        first = mine[0]
+        np.testing.assert_allclose(v[: len(first["t_s"])], first["sensors"])
         assert _rows(store, f"/fleet/{robot}/signals/sensors/threshold") == 3 * n_runs
         assert _rows(store, f"/fleet/{robot}/signals/sensors/edges") == 2 * (n_runs - 1)
-        for g in ("wheel_speed", "counts"):
-            assert _rows(store, f"/fleet/{robot}/signals/{g}/left") == n_total + n_runs
+
+
+def test_by_default_what_no_one_sees_is_thinned_and_the_crossings_kept(tmp_path):
+    """A long straight run: its strips keep their ends and stay within 0.25 mm of every
+    sample; the line sensors keep every sample within 1 s of a rising edge and every fifth
+    elsewhere; wheel speeds and counts every tenth; the pose marker every tenth."""
+    n = 900
+    t = 0.1 * np.arange(n)
+    x = 70.0 * t
+    odom = np.c_[x, 0.1 * np.sin(x / 50.0), np.zeros(n)]  # a 0.1 mm wobble: within tolerance
+    arc = np.linspace(0, np.pi, 2 * n)
+    truth = np.c_[150 * np.cos(arc), 150 * np.sin(arc), arc]  # curved: needs its points
+    edges = np.array([20.05, 60.05])
+    rng = np.random.default_rng(4)
+    sensors = rng.uniform(0, 400, (n, 5))
+    path = tmp_path / "f.rrd"
+    with FleetRecorder("c-dec", SinkSpec("save", path=path), strict=True) as rec:
+        rec.log_run(
+            "A", 7, phase="baseline", procedure="linear", t_s=t, odom_xyth=odom,
+            truth_xyth=truth, sensors=sensors, threshold=500.0, edge_times=edges,
+            wheel_speeds=rng.normal(70, 1, (n, 2)), counts=np.cumsum(np.ones((n, 2)), axis=0),
+        )  # fmt: skip
+    store = rr.chunk.RrdReader(path).store()
+    tr, od = _strips(store, "/fleet/A/runs/7")
+    assert len(od) < 40 and 20 < len(tr) < len(truth) / 4
+    for kept, full in ((od, odom), (tr, truth)):
+        np.testing.assert_allclose(kept[[0, -1]], full[[0, -1], :2], atol=1e-3)
+        seg = np.searchsorted(kept[:, 0] if kept is od else -kept[:, 0],
+                              full[:, 0] if kept is od else -full[:, 0])  # fmt: skip
+        a, b = kept[np.clip(seg - 1, 0, len(kept) - 1)], kept[np.clip(seg, 0, len(kept) - 1)]
+        d, rel = b - a, full[:, :2] - a
+        dist = np.abs(rel[:, 0] * d[:, 1] - rel[:, 1] * d[:, 0]) / np.maximum(
+            np.hypot(d[:, 0], d[:, 1]), 1e-9
+        )
+        assert dist.max() <= 0.25 + 1e-6
+    ts, v = _series(store, "/fleet/A/signals/sensors")
+    ts, v = ts[:-1], v[:-1]  # the run's closing NaN row
+    near = np.abs(t[:, None] - edges[None, :]).min(axis=1) <= 1.0
+    expected = near | (np.arange(n) % 5 == 0)
+    expected[[0, -1]] = True
+    np.testing.assert_allclose(ts, t[expected], atol=1e-6)
+    np.testing.assert_allclose(v, sensors[expected])
+    for group in ("wheel_speed", "counts"):
+        assert _series(store, f"/fleet/A/signals/{group}")[1].shape == (n // 10 + 2, 2)
+    assert _rows(store, "/fleet/A/pose") == n // 10 + 1
 
 
 def test_pose_is_on_the_floor_placement(saved):
@@ -317,7 +374,7 @@ def test_sigterm_still_writes_the_footer(tmp_path):
     res = subprocess.run([sys.executable, "-c", SIGTERM_CHILD, str(path)], timeout=60)
     assert res.returncode == 143
     store = rr.chunk.RrdReader(path).store()  # needs the footer (manifest)
-    assert _rows(store, "/fleet/A/pose") == 500
+    assert _rows(store, "/fleet/A/pose") == 51  # every tenth pose and the last (the default)
 
 
 def test_same_campaign_same_recording():
@@ -365,7 +422,7 @@ def test_ticks_default_to_odometry_at_the_edges(tmp_path):
             edge_times=[1.55, 6.05], world_from_track=[10.0, 20.0, 0.0],
         )  # fmt: skip
     store = rr.chunk.RrdReader(path).store()
-    rb = store.stream().filter(content="/fleet/A/runs/1/ticks").to_chunks()[0].to_record_batch()
+    rb = store.stream().filter(content="/fleet/A/runs/1").to_chunks()[0].to_record_batch()
     pts = np.array(rb.column("Points2D:positions")[0].as_py())
     np.testing.assert_allclose(pts, [[165.0, 20.0], [615.0, 20.0]], atol=1e-4)
 
@@ -409,4 +466,4 @@ def test_two_processes_connect_into_one_recording(tmp_path):
     (entry,) = reader.recordings()
     assert entry.recording_id == recording_id_for("c-shared")
     paths = {c.entity_path for c in reader.stream().to_chunks()}
-    assert {"/fleet/A/runs/1/odometry", "/fleet/B/runs/2/odometry"} <= paths
+    assert {"/fleet/A/runs/1", "/fleet/B/runs/2"} <= paths
