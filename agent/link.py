@@ -187,8 +187,14 @@ class SerialLink:
         return self
 
     def stop(self, timeout: float = 2.0) -> None:
-        """Stop the thread and close the port."""
+        """Stop the thread and close the port. A read in progress is cancelled (pyserial's
+        ``cancel_read``), so the thread ends now rather than at its read timeout (a simulated
+        fleet of 100 agents took 100 × 2 s to close)."""
         self._stop.set()
+        port = self._port
+        if port is not None and hasattr(port, "cancel_read"):
+            with contextlib.suppress(Exception):  # a port without it, or already closed
+                port.cancel_read()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)
         self._close_port()

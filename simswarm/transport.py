@@ -64,6 +64,7 @@ class UsbLink:
         self.polled = False  # the last call was an empty in_waiting poll
         self.need = 0
         self.deadline = 0  # control step at which the pending read times out
+        self.cancelled = False  # cancel_read(): the current or next read returns at once
 
 
 class FleetHost:
@@ -251,6 +252,7 @@ class FleetHost:
         return got, changed
 
     def _take(self, link: UsbLink, size: int) -> bytes:
+        link.cancelled = False  # a cancel ends one read
         out = bytes(link.to_host[:size])
         del link.to_host[:size]
         return out
@@ -265,7 +267,7 @@ class FleetHost:
             while True:
                 if not link.plugged:
                     raise SerialException("read failed: device disconnected")
-                if len(link.to_host) >= size or link.port is None:
+                if len(link.to_host) >= size or link.port is None or link.cancelled:
                     break
                 left = None if end is None else end - time.monotonic()
                 if left is not None and left <= 0:
@@ -292,15 +294,17 @@ class FleetHost:
             link.to_host.clear()
 
     def cancel_read(self, link: UsbLink) -> None:
-        """End a blocked ``read()`` now with what has arrived (pyserial's ``cancel_read``)."""
+        """End a blocked ``read()`` now with what has arrived, else the next one (pyserial's
+        ``cancel_read``: on posix too the cancel waits in a pipe for the next read)."""
         with self.cond:
+            link.cancelled = True
             self._release(link)
             self.cond.notify_all()
             self._kick()
 
     # ------------------------------------------------------------------------- virtual clock
     def _ready(self, link: UsbLink) -> bool:
-        gone = not link.plugged or link.port is None
+        gone = not link.plugged or link.port is None or link.cancelled
         return gone or len(link.to_host) >= link.need or self.fleet.step_index >= link.deadline
 
     def _release(self, link: UsbLink, later: bool = False) -> None:
@@ -441,17 +445,12 @@ class FleetHost:
                     self.cond.wait(0.5)
                     wall0, step0 = time.monotonic(), fleet.step_index
                     continue
-                if self.speed <= 0:
-                    if fleet.idle() and not fleet.has_input():
-                        # nothing can happen until the host writes: rest at real-time pace
-                        fleet.step(1)
-                        self._pump()
-                        self.cond.wait(period)
-                    else:
-                        fleet.step(10)
-                        self._pump()
-                        self.cond.notify_all()
-                        self.cond.wait(0)
+                if self.speed <= 0:  # as fast as possible; resting at real-time pace while
+                    idle = fleet.idle() and not fleet.has_input()  # nothing can happen
+                    fleet.step(1 if idle else 10)
+                    self._pump()
+                    self.cond.notify_all()
+                    self.cond.wait(period if idle else 0)
                     wall0, step0 = time.monotonic(), fleet.step_index
                     continue
                 due = step0 + int((time.monotonic() - wall0) * self.speed / period)
