@@ -25,6 +25,7 @@ were sent: a run's telemetry before its result.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import threading
 from collections.abc import Callable
@@ -130,24 +131,35 @@ def _sample_encoding(obj: Any) -> str:
     return str(enc) if enc is not None else ""
 
 
+@functools.lru_cache(maxsize=8192)
+def key_owner(key: str) -> str:
+    """The robot a concrete key speaks for (``robot/<id>/…``, ``params/<id>``; ``""``: none or
+    not an odocal key). Cached: a fleet's keys repeat with every sample."""
+    try:
+        return K.parse(key).robot
+    except K.KeyExprError:
+        return ""
+
+
 def decode_sample(
-    decoder: B.BusDecoder, sample: zenoh.Sample, expected: type | tuple[type, ...] | None
+    decoder: B.BusDecoder,
+    sample: zenoh.Sample,
+    expected: type | tuple[type, ...] | None,
+    key: str | None = None,
 ) -> B.AnyMessage | None:
     """Decode a sample's payload (``None`` if rejected: logged and counted).
 
-    Identity comes from the key: a message on ``robot/<id>/…`` or ``params/<id>`` that names
-    another robot in its ``robot_id`` is dropped and counted as ``identity`` (whoever may
-    publish under a robot's keys speaks for that robot only).
+    Identity comes from the key (``key``: the sample's, if the caller has it already): a
+    message on ``robot/<id>/…`` or ``params/<id>`` that names another robot in its
+    ``robot_id`` is dropped and counted as ``identity`` (whoever may publish under a robot's
+    keys speaks for that robot only).
     """
-    key = str(sample.key_expr)
+    key = str(sample.key_expr) if key is None else key
     msg = decoder.decode(sample.payload.to_bytes(), expected, _sample_encoding(sample), source=key)
     claimed = getattr(msg, "robot_id", None)
     if msg is None or claimed is None:
         return msg
-    try:
-        owner = K.parse(key).robot
-    except K.KeyExprError:
-        return msg
+    owner = key_owner(key)
     if owner and claimed != owner:
         decoder.stats["identity"] += 1
         log.warning("%s: dropped a message on %s that claims robot %r", decoder.name, key, claimed)
@@ -314,11 +326,12 @@ class BusClient:
         safe = {t: (cls, _safe(cb, f"{t} handler")) for t, (cls, cb) in handlers.items()}
 
         def on_sample(sample: zenoh.Sample) -> None:
-            topic = str(sample.key_expr).rsplit("/", 1)[-1]
+            key = str(sample.key_expr)
+            topic = key[key.rfind("/") + 1 :]
             entry = safe.get(topic)
             if entry is None or (skip is not None and skip(topic)):
                 return
-            msg = decode_sample(self.decoder, sample, entry[0])
+            msg = decode_sample(self.decoder, sample, entry[0], key)
             if msg is not None:
                 entry[1](msg)
 
