@@ -22,6 +22,9 @@ from odocal.schemas import serial_protocol as sp
 
 FLEET = "t-bus"
 SIM = "sim://{rid}?scenario=default&clock=virtual"
+# a robot on the wall clock: a circuit takes its ~25 s, so a command sent while it drives finds
+# it driving (on the virtual clock the circuit can end before the next round trip under load)
+SIM_WALL_CLOCK = "sim://{rid}?scenario=default&clock=realtime&speed=1"
 
 
 class Hub:
@@ -40,8 +43,8 @@ class Hub:
         self.bus.subscribe("event", B.RunEvent, self.events.put)
         self.bus.subscribe("telemetry", B.TelemetryBatch, self.telemetry.put)
 
-    def start_agent(self, rid: str, *args: str) -> AgentProc:
-        proc = AgentProc(SIM.format(rid=rid), self.endpoint, fleet=FLEET, args=args)
+    def start_agent(self, rid: str, *args: str, url: str = SIM) -> AgentProc:
+        proc = AgentProc(url.format(rid=rid), self.endpoint, fleet=FLEET, args=args)
         try:
             wait_for(self.alive, lambda a: a[0] == rid and a[1], timeout=30)
         except AssertionError:
@@ -113,15 +116,23 @@ def test_run_requested_through_cmd_ends_in_a_result(hub: Hub, r00: AgentProc) ->
     assert max(max(b.x_mm) for b in batches) > 400  # the odometry pose moved ~500 mm
 
 
-def test_busy_stop_and_malformed_commands(hub: Hub, r00: AgentProc) -> None:
-    rid = run_id()
-    assert hub.bus.run("r00", B.RunCmd(run_id=rid, procedure="circuit")).status == "accepted"
-    busy = hub.bus.run("r00", B.RunCmd(run_id=run_id(), procedure="linear"))
-    assert (busy.status, busy.code) == ("error", "busy") and rid in busy.reason
-    stop = hub.bus.stop("r00", reason="test")
-    assert stop.status == "accepted" and stop.run_id == rid
-    result = wait_for(hub.results, lambda r: r.run_id == rid)
-    assert (result.status, result.abort_reason) == ("aborted", "stop")
+def test_busy_and_stop_while_a_run_drives(hub: Hub) -> None:
+    proc = hub.start_agent("r02", url=SIM_WALL_CLOCK)
+    try:
+        rid = run_id()
+        assert hub.bus.run("r02", B.RunCmd(run_id=rid, procedure="circuit")).status == "accepted"
+        busy = hub.bus.run("r02", B.RunCmd(run_id=run_id(), procedure="linear"))
+        assert (busy.status, busy.code) == ("error", "busy") and rid in busy.reason
+        stop = hub.bus.stop("r02", reason="test")
+        assert stop.status == "accepted" and stop.run_id == rid, stop
+        result = wait_for(hub.results, lambda r: r.run_id == rid)
+        assert (result.status, result.abort_reason) == ("aborted", "stop")
+        assert hub.bus.stop("r02").code == "not_running"
+    finally:
+        assert proc.terminate() == 0
+
+
+def test_malformed_commands_are_refused_and_counted(hub: Hub, r00: AgentProc) -> None:
     assert hub.bus.stop("r00").code == "not_running"
     # payloads that are not commands: refused with a readable reason, agent keeps serving
     key = hub.bus.keys.cmd("r00")
