@@ -147,15 +147,28 @@ def decode_sample(
     expected: type | tuple[type, ...] | None,
     key: str | None = None,
 ) -> B.AnyMessage | None:
-    """Decode a sample's payload (``None`` if rejected: logged and counted).
-
-    Identity comes from the key (``key``: the sample's, if the caller has it already): a
-    message on ``robot/<id>/…`` or ``params/<id>`` that names another robot in its
-    ``robot_id`` is dropped and counted as ``identity`` (whoever may publish under a robot's
-    keys speaks for that robot only).
-    """
+    """Decode a sample's payload (``None`` if rejected: logged and counted) with
+    :func:`decode_payload` (``key``: the sample's, if the caller has it already)."""
     key = str(sample.key_expr) if key is None else key
-    msg = decoder.decode(sample.payload.to_bytes(), expected, _sample_encoding(sample), source=key)
+    return decode_payload(
+        decoder, key, sample.payload.to_bytes(), _sample_encoding(sample), expected
+    )
+
+
+def decode_payload(
+    decoder: B.BusDecoder,
+    key: str,
+    data: bytes,
+    encoding: str,
+    expected: type | tuple[type, ...] | None,
+) -> B.AnyMessage | None:
+    """Decode a payload that arrived on ``key`` (``None`` if rejected: logged and counted).
+
+    Identity comes from the key: a message on ``robot/<id>/…`` or ``params/<id>`` that names
+    another robot in its ``robot_id`` is dropped and counted as ``identity`` (whoever may
+    publish under a robot's keys speaks for that robot only).
+    """
+    msg = decoder.decode(data, expected, encoding, source=key)
     claimed = getattr(msg, "robot_id", None)
     if msg is None or claimed is None:
         return msg
@@ -311,10 +324,11 @@ class BusClient:
 
     def subscribe_ordered(
         self,
-        handlers: dict[str, tuple[type[B.BusMessage], Callable[[Any], None]]],
+        handlers: dict[str, tuple[type[B.BusMessage] | None, Callable[[Any], None]]],
         skip: Callable[[str], bool] | None = None,
     ) -> Any:
-        """One subscriber on ``robot/*/*`` dispatching ``{topic: (cls, callback)}``.
+        """One subscriber on ``robot/*/*`` dispatching ``{topic: (cls, callback)}``; with
+        ``cls`` ``None`` the callback gets ``(key, payload bytes, encoding)`` undecoded.
 
         Every Zenoh subscriber runs its callbacks on its own thread, so two subscribers
         (say telemetry and result) may hand samples over out of order. Through this single
@@ -330,6 +344,9 @@ class BusClient:
             topic = key[key.rfind("/") + 1 :]
             entry = safe.get(topic)
             if entry is None or (skip is not None and skip(topic)):
+                return
+            if entry[0] is None:
+                entry[1](key, sample.payload.to_bytes(), _sample_encoding(sample))
                 return
             msg = decode_sample(self.decoder, sample, entry[0], key)
             if msg is not None:

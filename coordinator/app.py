@@ -25,8 +25,7 @@ from odocal.coordinator.campaign.operator import AutoOperator, TerminalOperator
 from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped, Progress
 from odocal.coordinator.fleet_bus import FleetBus
-from odocal.coordinator.recording.campaign_view import CampaignRerun
-from odocal.coordinator.recording.recorder import recorder_from_args
+from odocal.coordinator.recording.remote import RemoteRerun, recording_from_args
 from odocal.coordinator.results.document import write_results
 from odocal.coordinator.results.report import write_report
 from odocal.coordinator.sim_process import SimFleetProcess, scenario_truths, sim_scenario
@@ -179,7 +178,7 @@ def _warn(what: str, robots: list[str], show: int = 10) -> None:
         print(f"warning: {what}: {', '.join(robots[:show])}{more}", file=sys.stderr)
 
 
-def _write_outputs(results: dict, viz: CampaignRerun, out_dir: Path) -> Path:
+def _write_outputs(results: dict, viz: RemoteRerun, out_dir: Path) -> Path:
     """``results.json``, the recording's results view and the report; the report's path."""
     t0 = time.perf_counter()
     write_results(results, out_dir / "results.json")
@@ -288,8 +287,8 @@ def _run_fleet(args) -> int:
             HandsOffWalk(runner).install()
         signals.stop = runner.abort
         stack.callback(MeasurementDesk(store, fb, cid).close)  # after the runner: it reads back
-        recorder = recorder_from_args(args, cid, out_dir, robots=robots)
-        viz = CampaignRerun(recorder, keep=store.put_telemetry)  # samples kept for a resume
+        # the recording in its own process; the samples it packs are kept for a resume
+        viz = recording_from_args(args, cid, out_dir, robots=robots, keep=store.put_telemetry)
         stack.callback(viz.close)  # before the store closes: a stop keeps what has finished
         if args.resume:
             viz.replay(store, cid)  # the runs done before: the new fleet.rrd holds every run
@@ -312,7 +311,7 @@ def _run_fleet(args) -> int:
         return _finish(results, viz, out_dir, cid, robots)
 
 
-def _finish(results: dict, viz: CampaignRerun, out_dir: Path, cid: str, robots: list[str]) -> int:
+def _finish(results: dict, viz: RemoteRerun, out_dir: Path, cid: str, robots: list[str]) -> int:
     """Write the outputs, say how it went; the exit code (0 when every robot calibrated)."""
     report = _write_outputs(results, viz, out_dir)
     n_ok = sum(r["status"] == "calibrated" for r in results["robots"].values())

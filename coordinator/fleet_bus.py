@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from odocal.agent import busclient as BC
 from odocal.agent.busclient import BusClient
 from odocal.schemas import bus
 from odocal.schemas.params import RobotParams
@@ -109,14 +110,17 @@ class FleetBus:
         self.on_measurement: list[Callable[[bus.Measurement], None]] = []
         self.on_telemetry: list[Callable[[bus.TelemetryBatch], None]] = []
         self.on_truth: list[Callable[[bus.TruthBatch], None]] = []
+        #: ``f(topic, key, payload, encoding)`` for every telemetry and truth sample, undecoded
+        #: (the recording's own process decodes them; nothing here does unless it must)
+        self.on_bulk: list[Callable[[str, str, bytes, str], None]] = []
         self.client.watch_robots(self._on_alive)
         self.client.subscribe_ordered(
             {
                 "result": (bus.RunResult, self._on_result),
                 "event": (bus.RunEvent, self._on_event),
                 "measure": (bus.Measurement, self._on_measure),
-                "telemetry": (bus.TelemetryBatch, self._on_telemetry),
-                "truth": (bus.TruthBatch, self._on_truth),
+                "telemetry": (None, self._on_telemetry),
+                "truth": (None, self._on_truth),
             },
             skip=self._unwanted,
         )
@@ -195,17 +199,27 @@ class FleetBus:
 
     def _unwanted(self, topic: str) -> bool:
         """Bulk topics nobody hooked (no recording): not even decoded."""
+        if self.on_bulk:
+            return False
         return (topic == "telemetry" and not self.on_telemetry) or (
             topic == "truth" and not self.on_truth
         )
 
-    def _on_telemetry(self, msg: bus.TelemetryBatch) -> None:
-        for hook in self.on_telemetry:
-            hook(msg)
+    def _bulk(self, topic, cls, hooks, key: str, data: bytes, encoding: str) -> None:
+        """A telemetry or truth sample: handed on undecoded, decoded only for typed hooks."""
+        for hook in self.on_bulk:
+            hook(topic, key, data, encoding)
+        if hooks:
+            msg = BC.decode_payload(self.decoder, key, data, encoding, cls)
+            if msg is not None:
+                for hook in hooks:
+                    hook(msg)
 
-    def _on_truth(self, msg: bus.TruthBatch) -> None:
-        for hook in self.on_truth:
-            hook(msg)
+    def _on_telemetry(self, key: str, data: bytes, encoding: str) -> None:
+        self._bulk("telemetry", bus.TelemetryBatch, self.on_telemetry, key, data, encoding)
+
+    def _on_truth(self, key: str, data: bytes, encoding: str) -> None:
+        self._bulk("truth", bus.TruthBatch, self.on_truth, key, data, encoding)
 
     def _approved(self, robot: str) -> bus.ApprovedParams | None:
         params = self._params_source(robot)

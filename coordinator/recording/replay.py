@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -100,14 +100,13 @@ class Replayed:
     missing: list[str]
 
 
-def replay_store(
-    recorder: FleetRecorder, store: StoredRuns, campaign_id: str, tracks: Mapping[str, Any]
-) -> Replayed:
-    """Log every completed run of ``campaign_id`` the store kept samples of, in the order the
-    runs completed (so the ``run`` timeline counts them as the live recording did)."""
+def stored_runs_to_draw(store: StoredRuns, campaign_id: str) -> Iterator[tuple[Any, Any, Any]]:
+    """``(row, result, body)`` of every completed run of ``campaign_id``, in the order the runs
+    completed (so the ``run`` timeline counts them as the live recording did); ``body`` the
+    packed samples the store kept of that very attempt, or ``None`` (none kept, unreadable,
+    or another attempt's)."""
     rows = [r for r in store.runs(campaign_id, status="completed") if r.result]
     rows.sort(key=lambda r: (r.ended_at or 0.0, r.run_id))
-    logged, missing = [], []
     for row in rows:
         result = bus.decode(row.result, bus.RunResult)
         body = store.telemetry(row.run_id)
@@ -117,9 +116,22 @@ def replay_store(
             log.warning("%s: stored samples unreadable (%s): not drawn", row.run_id, exc)
             data = None
         if data is None or data.serial_run_id != result.serial_run_id:
+            yield row, result, None
+        else:
+            yield row, result, body
+
+
+def replay_store(
+    recorder: FleetRecorder, store: StoredRuns, campaign_id: str, tracks: Mapping[str, Any]
+) -> Replayed:
+    """Log every completed run of ``campaign_id`` the store kept samples of
+    (:func:`stored_runs_to_draw`)."""
+    logged, missing = [], []
+    for row, result, body in stored_runs_to_draw(store, campaign_id):
+        if body is None:
             missing.append(row.run_id)  # none kept, or another attempt's
             continue
-        log_run_data(recorder, tracks, result, data)
+        log_run_data(recorder, tracks, result, unpack(body))
         logged.append(row.run_id)
     return Replayed(logged, missing)
 
