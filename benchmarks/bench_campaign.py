@@ -47,7 +47,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -55,74 +54,18 @@ import time
 from pathlib import Path
 
 from benchmarks import Figure, benchmark
+from benchmarks.campaign_profile import (
+    RAW_LOG,
+    SHORT_ARGS,
+    profile_cached,
+    profile_campaign,
+    profile_figures,
+)
+from benchmarks.procwatch import Tree
 
-SHORT_ARGS = ["--linear-runs", "2", "--umbmark-runs", "1", "--circuit-runs", "1", "--no-post"]
 #: Big fleets: the agents take a while to come up, and the run timeout is wall-clock while the
 #: virtual clock runs slower than real time for hundreds of robots.
 BIG_ARGS = ["--discovery-timeout", "900", "--run-timeout", "7200"]
-#: Every measurement's raw dict is appended here as it completes (a long run keeps its parts).
-RAW_LOG = Path(tempfile.gettempdir()) / "odocal-bench-campaign.jsonl"
-_ZENOH = re.compile(r"^(rx|tx|acc|net|app)-\d+$")
-_RERUN = re.compile(r"^(file_writer|ChunkBatcher|RecordingStream|tokio-rt-worker|re_)")
-_TICK = os.sysconf("SC_CLK_TCK")
-
-
-# --- watching a process tree from /proc --------------------------------------------------------
-def _read(path: str) -> str:
-    try:
-        with open(path, encoding="utf-8", errors="replace") as f:
-            return f.read()
-    except OSError:
-        return ""
-
-
-def _cpu(stat: str) -> float:
-    """utime + stime (s) from a /proc stat line (the comm may contain spaces)."""
-    fields = stat.rsplit(")", 1)[-1].split()
-    return (int(fields[11]) + int(fields[12])) / _TICK if len(fields) > 12 else 0.0
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for task in os.listdir(f"/proc/{pid}/task") if os.path.isdir(f"/proc/{pid}/task") else ():
-        out += [int(c) for c in _read(f"/proc/{pid}/task/{task}/children").split()]
-    return out
-
-
-def sample_process(pid: int, prev: dict | None = None) -> dict | None:
-    """CPU by kind of thread and peak RSS of one live process (``None`` once it is gone).
-
-    With ``prev`` (an earlier sample) the threads are not read again (a fleet of 1,000 agents
-    has 2,000 threads): their native CPU is taken from ``prev``, the Python share is the rest.
-    """
-    status = _read(f"/proc/{pid}/status")
-    m = re.search(r"VmHWM:\s+(\d+) kB", status)
-    total = _cpu(_read(f"/proc/{pid}/stat"))
-    if m is None:
-        return None
-    kinds = {"zenoh": 0.0, "rerun": 0.0, "other_native": 0.0}
-    main_comm = _read(f"/proc/{pid}/comm").strip()
-    threads = prev["threads"] if prev else 0
-    if prev:
-        kinds = {k: prev[f"cpu_{k}_s"] for k in kinds}
-    for tid in (
-        os.listdir(f"/proc/{pid}/task") if not prev and os.path.isdir(f"/proc/{pid}/task") else ()
-    ):
-        comm = _read(f"/proc/{pid}/task/{tid}/comm").strip()
-        threads += 1
-        if comm == main_comm:
-            continue
-        c = _cpu(_read(f"/proc/{pid}/task/{tid}/stat"))
-        kind = "zenoh" if _ZENOH.match(comm) else "rerun" if _RERUN.match(comm) else "other_native"
-        kinds[kind] += c
-    # Python threads (named like the main thread) and threads that already exited
-    kinds["python"] = total - sum(kinds.values())
-    return {
-        "cpu_s": total,
-        **{f"cpu_{k}_s": v for k, v in kinds.items()},
-        "peak_rss_mb": int(m.group(1)) / 1024,
-        "threads": threads,
-    }
 
 
 def _robots_finished(db: Path, n: int) -> bool:
@@ -176,9 +119,7 @@ def run_campaign(
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    coord: dict = {}
-    sim: dict = {}
-    sim_pid = None
+    tree = Tree(proc.pid)
     rusage = None
     runs_done = None
     killed = ""
@@ -202,12 +143,7 @@ def run_campaign(
         full = now >= next_threads  # the per-thread split every 5 s, totals every 0.25 s
         if full:
             next_threads = now + 5.0
-        coord = sample_process(proc.pid, None if full or not coord else coord) or coord
-        if sim_pid is None:
-            kids = _children(proc.pid)
-            sim_pid = kids[0] if kids else None
-        if sim_pid is not None:
-            sim = sample_process(sim_pid, None if full or not sim else sim) or sim
+        tree.sample(full)
         time.sleep(0.25)
     wall = time.perf_counter() - t0
     log.close()
@@ -220,8 +156,9 @@ def run_campaign(
         "runs_done_s": runs_done,
         "killed_after_runs": killed == "after_runs",
         "timed_out": killed == "timeout",
-        "coordinator": coord,
-        "sim": sim,
+        "coordinator": tree.root,
+        "sim": tree.summary("sim"),
+        "recording": tree.summary("recording"),
         "tree_cpu_s": rusage.ru_utime + rusage.ru_stime if rusage else None,
         "tree_max_rss_mb": rusage.ru_maxrss / 1024 if rusage else None,
         "out": str(out),
@@ -384,104 +321,6 @@ def measure(
     return res
 
 
-# --- py-spy: where the Python time of each process goes --------------------------------------
-#: Category of a sample: the first frame from the leaf whose file matches (order matters).
-_SIM = (
-    "fleet|physics|sensors|firmware|firmware_host|procedures|eeprom|control_loop|serial_ports"
-    "|operator|truth|world|ink|detection|encoders|streams"
-)
-_AGENT = "link|bridge|assembly|runs|params_sync|commands|endpoints|refusals"
-CATEGORIES: list[tuple[str, re.Pattern]] = [
-    (name, re.compile(rx))
-    for name, rx in (
-        ("simulation", rf"simswarm/({_SIM})\.py"),
-        ("sim virtual clock + serial", r"simswarm/(transport|protocol_sim|sim_url)\.py"),
-        ("sim truth + measure publishing", r"simswarm/busfleet\.py"),
-        ("serial framing", r"schemas/serial_(protocol|messages)\.py"),
-        ("agent", rf"agent/({_AGENT})\.py"),
-        (
-            "bus client + codec",
-            r"agent/(busclient|zsession)\.py|schemas/(bus|bus_messages|keys)\.py|zenoh",
-        ),
-        ("store", r"coordinator/store/|sqlite3"),
-        ("rerun logging", r"coordinator/recording/|rerun_sdk|/rerun/"),
-        (
-            "statistics (results.json)",
-            r"coordinator/estimation/(statistics|fleet|separation|print_check)\.py",
-        ),
-        ("estimation", r"coordinator/estimation/"),
-        ("report", r"coordinator/results/|matplotlib"),
-        ("coordinator bus", r"coordinator/fleet_bus\.py"),
-        ("scheduler", r"coordinator/campaign/|coordinator/(app|cli|sim_process)\.py"),
-    )
-]
-
-
-def py_spy() -> str | None:
-    """The py-spy executable beside this Python, or on PATH (``None`` if not installed)."""
-    import shutil
-
-    beside = Path(sys.executable).parent / "py-spy"
-    return str(beside) if beside.exists() else shutil.which("py-spy")
-
-
-def classify(raw: str | Path) -> dict[str, dict]:
-    """py-spy ``--format raw`` samples → per process: samples per category and top leaves."""
-    from collections import Counter
-
-    procs: dict[str, dict] = {}
-    for line in Path(raw).read_text(errors="replace").splitlines():
-        if not line.strip():
-            continue
-        stack, _, count = line.rpartition(" ")
-        frames = stack.split(";")
-        # --subprocesses nests a child's samples under its parent's "process PID:cmdline" frame
-        root = next((f for f in reversed(frames) if f.startswith("process ")), frames[0])
-        who = "sim" if "simswarm" in root else "coordinator" if "coordinator" in root else root
-        d = procs.setdefault(who, {"samples": 0, "categories": Counter(), "leaves": Counter()})
-        n = int(count)
-        d["samples"] += n
-        cat = "other"
-        for fr in reversed(frames):
-            hit = next((c for c, rx in CATEGORIES if rx.search(fr)), None)
-            if hit:
-                cat = hit
-                break
-        d["categories"][cat] += n
-        d["leaves"][frames[-1]] += n
-    out = {}
-    for who, d in procs.items():
-        tot = max(1, d["samples"])
-        out[who] = {
-            "samples": d["samples"],
-            "share": {k: v / tot for k, v in d["categories"].most_common()},
-            "top_leaves": [(k, v / tot) for k, v in d["leaves"].most_common(12)],
-        }
-    return out
-
-
-def profile_campaign(n: int, short: bool = True, rate: int = 20, keep: str | None = None) -> dict:
-    """One campaign under ``py-spy record --subprocesses --gil`` (GIL-holding samples only: in
-    a GIL-bound process that is where its time goes); returns :func:`classify` of it."""
-    exe = py_spy()
-    if exe is None:
-        return {"skipped": "py-spy not installed (pip install py-spy)"}
-    tmp = Path(tempfile.mkdtemp(prefix="bench-profile-") if keep is None else keep)
-    raw = tmp / "profile.txt"
-    cmd = [exe, "record", "--subprocesses", "--gil", "--nonblocking", "--rate", str(rate),
-           "--format", "raw", "-o", str(raw), "--", sys.executable, "-m",
-           "odocal.coordinator.cli", "run-fleet", "--sim", str(n), "--quiet", "--out",
-           str(tmp / "out"), *(SHORT_ARGS if short else [])]  # fmt: skip
-    t0 = time.perf_counter()
-    with open(tmp / "py-spy.log", "w") as log:
-        subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False)
-    wall = time.perf_counter() - t0
-    if not raw.exists():
-        return {"skipped": f"py-spy wrote nothing (see {tmp / 'py-spy.log'})"}
-    return {"robots": n, "short": short, "rate_hz": rate, "wall_s": wall, "raw": str(raw),
-            **classify(raw)}  # fmt: skip
-
-
 # --- the registry entry ----------------------------------------------------------------------
 def _figures(r: dict, label: str) -> list[Figure]:
     prm = {"robots": r["robots"], "campaign": label, "rerun": r["rerun"]}
@@ -602,44 +441,7 @@ def run(quick: bool) -> list[Figure]:
     for n in (10, 100, 300, 1000):
         r = measure(n, short=True, parts=n <= 100, stop_after_runs=n >= 1000)
         figs += _figures(r, "short")
-    figs += profile_figures(_profile_cached(100, short=True))
-    return figs
-
-
-def _profile_cached(n: int, short: bool) -> dict:
-    """:func:`profile_campaign`, logged to :data:`RAW_LOG` and reused like :func:`measure`."""
-    if os.environ.get("ODOCAL_BENCH_REUSE", "") not in ("", "0") and RAW_LOG.exists():
-        for line in reversed(RAW_LOG.read_text().splitlines()):
-            d = json.loads(line)
-            if d.get("profile") and (d["robots"], d["short"]) == (n, short):
-                if d.get("raw") and Path(d["raw"]).exists():  # classified again, as now
-                    d.update(classify(d["raw"]))
-                return d
-    prof = {"profile": True, **profile_campaign(n, short)}
-    if "skipped" not in prof:
-        with RAW_LOG.open("a") as f:
-            f.write(json.dumps(prof) + "\n")
-    return prof
-
-
-def profile_figures(prof: dict) -> list[Figure]:
-    """Each process's GIL time by category, as fractions (none if py-spy is missing)."""
-    figs = []
-    for who in ("coordinator", "sim"):
-        if who not in prof:
-            continue
-        prm = {"robots": prof["robots"], "campaign": "short" if prof["short"] else "default"}
-        for cat, share in prof[who]["share"].items():
-            figs.append(
-                Figure(
-                    "python_time_share",
-                    "fraction",
-                    [share],
-                    {**prm, "process": who, "category": cat},
-                    False,
-                    note=f"py-spy --gil, {prof[who]['samples']} samples at {prof['rate_hz']} Hz",
-                )
-            )
+    figs += profile_figures(profile_cached(100, short=True))
     return figs
 
 
