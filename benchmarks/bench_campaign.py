@@ -295,22 +295,30 @@ def _reused(n: int, short: bool, rerun: str, parts: bool) -> dict | None:
 
 
 def measure(
-    n: int, short: bool, rerun: str = "save", parts: bool = True, stop_after_runs: bool = False
+    n: int,
+    short: bool,
+    rerun: str = "save",
+    parts: bool = True,
+    stop_after_runs: bool = False,
+    shards: int = 1,
 ) -> dict:
-    """One campaign and (``parts``) the offline re-measurement of its parts."""
-    cached = _reused(n, short, rerun, parts)
+    """One campaign (the simulated fleet in ``shards`` processes) and (``parts``) the offline
+    re-measurement of its parts."""
+    cached = _reused(n, short, rerun, parts) if shards == 1 else None
     if cached is not None:
         return cached
+    extra = [*(BIG_ARGS if n > 100 else []), *(["--sim-shards", str(shards)] if shards > 1 else [])]
     res = run_campaign(
         n,
         short=short,
         rerun=rerun,
-        extra=BIG_ARGS if n > 100 else None,
+        extra=extra,
         stop_after_runs=stop_after_runs,
         timeout_s=float(os.environ.get("ODOCAL_BENCH_BIG_TIMEOUT_S", 3600))
         if n >= 1000
         else 7200.0,
     )
+    res["shards"] = shards
     if parts and res.get("campaign"):
         store = Path(res["out"]) / "odocal.sqlite"
         res.update(time_estimation(store, res["campaign"]))
@@ -453,11 +461,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-parts", action="store_true", help="skip the offline re-measurements")
     p.add_argument("--profile", action="store_true", help="py-spy both processes instead")
     p.add_argument("--keep", help="profile: keep the raw samples and outputs in this folder")
+    p.add_argument("--shards", type=int, default=1, help="run-fleet --sim-shards S")
     a = p.parse_args(argv)
     if a.profile:
         print(json.dumps(profile_campaign(a.robots, a.short, keep=a.keep), indent=1))
         return 0
-    print(json.dumps(measure(a.robots, a.short, a.rerun, not a.no_parts), indent=1))
+    res = measure(a.robots, a.short, a.rerun, not a.no_parts, shards=a.shards)
+    print(json.dumps(res, indent=1))
     return 0
 
 

@@ -28,7 +28,7 @@ from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.recording.remote import RemoteRerun, recording_from_args
 from odocal.coordinator.results.document import write_results
 from odocal.coordinator.results.report import write_report
-from odocal.coordinator.sim_process import SimFleetProcess, scenario_truths, sim_scenario
+from odocal.coordinator.sim_process import ShardedSimFleet, scenario_truths, sim_scenario
 from odocal.coordinator.store import Store
 
 log = logging.getLogger(__name__)
@@ -134,15 +134,15 @@ def _bus_config(args):
 
 
 def _start_simulator(
-    scenario: Path, fleet: str, endpoints: list[str], out_dir: Path, hands_off: bool
-) -> SimFleetProcess:
-    """The simulated fleet's child process, connected to the coordinator's TCP endpoint."""
+    scenario: Path, fleet: str, endpoints: list[str], out_dir: Path, hands_off: bool, shards: int
+) -> ShardedSimFleet:
+    """The simulated fleet's child process(es), connected to the coordinator's TCP endpoint."""
     endpoint = next((e for e in endpoints if e.startswith("tcp/")), None)
     if endpoint is None:
         raise CampaignSetupError("run-fleet --sim: the coordinator listens on no TCP endpoint")
     level = logging.getLevelName(logging.getLogger().getEffectiveLevel()).lower()
     level = level if level in ("debug", "info", "warning", "error") else "warning"
-    return SimFleetProcess(scenario, fleet, endpoint, out_dir / "sim.log", level, hands_off)
+    return ShardedSimFleet(scenario, fleet, endpoint, out_dir, level, hands_off, shards)
 
 
 def _discover(fb: FleetBus, args, wanted: list[str] | None, endpoints: list[str]) -> list[str]:
@@ -251,11 +251,13 @@ def _run_fleet(args) -> int:
 
         truths: dict[str, dict] = {}
         wanted: list[str] | None = args.robots.split(",") if args.robots else None
-        sim: SimFleetProcess | None = None
+        sim: ShardedSimFleet | None = None
         if scenario is not None:
             truths = scenario_truths(scenario)
             wanted = wanted or sorted(truths)
-            sim = _start_simulator(scenario, fleet, endpoints, out_dir, config.hands_off)
+            sim = _start_simulator(
+                scenario, fleet, endpoints, out_dir, config.hands_off, args.sim_shards
+            )
             stack.callback(sim.stop)
         if args.resume and not wanted:
             wanted = [r["robot_id"] for r in store.robots(cid)]

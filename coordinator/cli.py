@@ -61,6 +61,8 @@ def _run_fleet_parser(sub) -> None:
         metavar="SCENARIO|N",
         help="start a simulated fleet on loopback (a scenario file, or N default robots)",
     )
+    g.add_argument("--sim-shards", type=int, default=1, metavar="S",
+                   help="--sim: the fleet in S processes (odocal-sim run --shard k/S)")  # fmt: skip
     g.add_argument("--resume", metavar="CAMPAIGN", help="continue a campaign from the store")
     _campaign_options(p.add_argument_group("campaign (defaults: the seed's)"))
     o = p.add_argument_group("output")

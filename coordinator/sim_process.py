@@ -60,7 +60,8 @@ def _die_with_parent() -> None:
 
 class SimFleetProcess:
     """``odocal-sim run SCENARIO`` as a child process, connected to the coordinator
-    (``hands_off``: ``--hands-off``, every run on the station and the robots placed once)."""
+    (``hands_off``: ``--hands-off``, every run on the station and the robots placed once;
+    ``shard``: ``--shard K/N``, only those robots)."""
 
     def __init__(
         self,
@@ -70,6 +71,7 @@ class SimFleetProcess:
         log_path: Path,
         log_level: str = "warning",
         hands_off: bool = False,
+        shard: str = "",
     ) -> None:
         self.log_file = open(log_path, "w")  # noqa: SIM115 - closed in stop()
         # a pipe the child watches: the coordinator never writes to it, so the child reads EOF
@@ -90,6 +92,7 @@ class SimFleetProcess:
             "--parent-fd",
             str(child_end),
             *(["--hands-off"] if hands_off else []),
+            *(["--shard", shard] if shard else []),
         ]
         # its own session: a Ctrl-C in the terminal reaches the coordinator only, which stops
         # the campaign in order and then the simulator
@@ -118,3 +121,40 @@ class SimFleetProcess:
                 self.proc.wait()
         self.log_file.close()
         os.close(self.lifeline)
+
+
+class ShardedSimFleet:
+    """One simulated fleet in ``shards`` processes, ``odocal-sim run --shard k/N`` for
+    k = 1..N, each logging to ``OUT/sim-k.log`` (one process: ``OUT/sim.log``)."""
+
+    def __init__(
+        self,
+        scenario: Path,
+        fleet: str,
+        endpoint: str,
+        out_dir: Path,
+        log_level: str = "warning",
+        hands_off: bool = False,
+        shards: int = 1,
+    ) -> None:
+        if shards < 1:
+            raise ValueError("--sim-shards needs S >= 1")
+        self.procs = [
+            SimFleetProcess(
+                scenario, fleet, endpoint,
+                out_dir / ("sim.log" if shards == 1 else f"sim-{k}.log"), log_level, hands_off,
+                "" if shards == 1 else f"{k}/{shards}",
+            )
+            for k in range(1, shards + 1)
+        ]  # fmt: skip
+
+    def terminate(self) -> None:
+        """Ask every shard to exit (SIGTERM) without waiting."""
+        for proc in self.procs:
+            proc.terminate()
+
+    def stop(self, timeout: float = 20.0) -> None:
+        """Stop every shard (together: each gets SIGTERM before any is waited for)."""
+        self.terminate()
+        for proc in self.procs:
+            proc.stop(timeout)

@@ -47,7 +47,7 @@ from odocal.schemas import scenario as S
 from odocal.simswarm import transport
 from odocal.simswarm.fleet import Fleet
 from odocal.simswarm.operator import SerialRunMeasurement
-from odocal.simswarm.sim_url import resolve_scenario
+from odocal.simswarm.sim_url import parse_shard, resolve_scenario, shard_ids
 from odocal.simswarm.truth import SerialRunTruth
 
 log = logging.getLogger(__name__)
@@ -87,6 +87,7 @@ def sim_url(
     seed: int | None = None,
     quantum_ms: int | None = None,
     hands_off: bool = False,
+    shard: str = "",
 ) -> str:
     """The ``sim://`` URL of one robot of ``scenario`` (all robots of one call share a fleet)."""
     query = {"scenario": str(scenario), "clock": clock, "speed": repr(float(speed))}
@@ -102,6 +103,8 @@ def sim_url(
         query["quantum_ms"] = str(quantum_ms)
     if hands_off:
         query["hands_off"] = "1"
+    if shard:
+        query["shard"] = shard
     return f"sim://{robot_id}?{urllib.parse.urlencode(query)}"
 
 
@@ -136,6 +139,10 @@ class BusFleet:
         Publish ground truth on ``robot/<id>/truth``.
     hands_off
         The hands-off station mode (:class:`~odocal.simswarm.fleet.Fleet`; ``sim://…&hands_off=1``).
+    shard
+        ``K/N``: simulate and serve only that shard of the scenario's robots (``sim://…&shard=``;
+        :func:`~odocal.simswarm.sim_url.shard_ids`); other shards run in other processes on
+        the same bus.
     agent_options
         Extra keyword arguments of every :class:`~odocal.agent.bridge.Agent` (on the virtual
         clock its link's ``read_timeout_s`` defaults to :data:`VIRTUAL_READ_TIMEOUT_S`).
@@ -158,6 +165,7 @@ class BusFleet:
         publish_truth: bool = True,
         agent_options: dict | None = None,
         hands_off: bool = False,
+        shard: str = "",
     ) -> None:
         self.session = session
         self.scenario_path = resolve_scenario(str(scenario))
@@ -165,12 +173,14 @@ class BusFleet:
         self.fleet = K.check_chunk(fleet or self.scenario.fleet, "fleet")
         self.keys = K.Keys(self.fleet)
         url_opts = dict(clock=clock, speed=speed, loss=loss, flip=flip, fault_seed=fault_seed,
-                        seed=seed, quantum_ms=quantum_ms, hands_off=hands_off)  # fmt: skip
-        ids = [t.id for t in self.scenario.robots()]
+                        seed=seed, quantum_ms=quantum_ms, hands_off=hands_off,
+                        shard=shard)  # fmt: skip
+        ids = shard_ids([t.id for t in self.scenario.robots()], shard)
         chosen = list(robots) if robots else ids
         unknown = sorted(set(chosen) - set(ids))
         if unknown:
-            raise ValueError(f"robots not in the scenario: {', '.join(unknown)}")
+            where = f"shard {shard}" if shard else "the scenario"
+            raise ValueError(f"robots not in {where}: {', '.join(unknown)}")
         self.urls = {rid: sim_url(rid, self.scenario_path, **url_opts) for rid in chosen}
         self.host = transport.host_for(next(iter(self.urls.values())))
         options = dict(agent_options or {})
@@ -290,11 +300,27 @@ def _speed(text: str) -> float:
     return 0.0 if text in ("max", "inf") else float(text)
 
 
+def _shard(text: str) -> str:
+    try:
+        parse_shard(text)
+    except Exception as exc:  # noqa: BLE001 - argparse reports it
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``odocal-sim run`` (scenario, fleet, clock, faults, Zenoh, logging)."""
     parser.add_argument("scenario", help="scenario file or example name")
     parser.add_argument("--fleet", help="fleet name (default: the scenario's)")
     parser.add_argument("--robots", help="comma-separated robot ids to serve (default: all)")
+    parser.add_argument(
+        "--shard",
+        default="",
+        type=_shard,
+        metavar="K/N",
+        help="simulate only the K-th of N shards of the robots (every N-th from the K-th); run "
+        "N processes, K = 1..N, on one bus for a fleet bigger than one core simulates",
+    )
     parser.add_argument(
         "--clock",
         choices=["realtime", "virtual"],
@@ -411,6 +437,7 @@ def main_run(args: argparse.Namespace) -> int:
             robots=args.robots.split(",") if args.robots else None,
             publish_truth=not args.no_truth,
             hands_off=args.hands_off,
+            shard=args.shard,
         ).start()
         if args.listen:
             for loc in Z.listen_locators(session):

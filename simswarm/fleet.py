@@ -52,7 +52,7 @@ its wheels run down (:meth:`~odocal.simswarm.physics.Physics.spin_down`) before 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -107,6 +107,9 @@ class Fleet(FirmwareHooks):
         Keep an :class:`~odocal.simswarm.truth.EventTruth` for every Event/Segment/Result.
     hands_off
         The hands-off station mode (module docstring).
+    robots
+        Simulate only these of the scenario's robots (a shard: ``odocal-sim run --shard``),
+        each with its true dimensions from the whole scenario.
     """
 
     def __init__(
@@ -119,10 +122,14 @@ class Fleet(FirmwareHooks):
         measure_delay_s: float = 1.0,
         record_event_truth: bool = False,
         hands_off: bool = False,
+        robots: Sequence[str] | None = None,
     ) -> None:
         self.scenario = scenario
         self.hands_off = hands_off
         self.truths = scenario.robots()
+        if robots is not None:
+            chosen = set(robots)
+            self.truths = [t for t in self.truths if t.id in chosen]
         self.ids = [t.id for t in self.truths]
         self.index = {rid: i for i, rid in enumerate(self.ids)}
         n = self.n = len(self.ids)

@@ -12,7 +12,8 @@ from __future__ import annotations
 from serial.serialutil import PortNotOpenError, SerialBase, SerialException
 
 from odocal.simswarm.sim_url import SimUrl
-from odocal.simswarm.transport import FleetHost, UsbLink, host_for
+from odocal.simswarm.transport import FleetHost, host_for
+from odocal.simswarm.usb_link import UsbLink
 
 __all__ = ["Serial"]
 

@@ -45,6 +45,12 @@ URL query parameters
 ``fault_seed``
     Seed of the fault generator (default: the scenario seed); each robot draws from its own
     stream ``SeedSequence(fault_seed, spawn_key=(4, index))``.
+``shard``
+    ``K/N``: this process simulates only the K-th of N shards of the scenario's robots (every
+    N-th robot from the K-th, :func:`shard_ids`), each robot with its true dimensions from the
+    whole scenario; several ``odocal-sim run --shard K/N`` share one fleet on one bus. The
+    noise a robot draws depends on its place in its shard: a sharded fleet is reproducible
+    for the same N, not run for run the same as the unsharded one.
 
 """
 
@@ -62,7 +68,7 @@ from odocal.simswarm.scenario_files import example_scenarios
 
 FAULT_STREAM = 4
 _PARAMS = {"scenario", "seed", "clock", "speed", "loss", "flip", "unplug_at", "replug_at"}
-_PARAMS |= {"fault_seed", "quantum_ms", "hands_off"}
+_PARAMS |= {"fault_seed", "quantum_ms", "hands_off", "shard"}
 
 
 def corrupt(data: bytes, rng: np.random.Generator, loss: float, flip: float) -> bytes:
@@ -83,6 +89,25 @@ def corrupt(data: bytes, rng: np.random.Generator, loss: float, flip: float) -> 
 def fault_rng(seed: int, index: int) -> np.random.Generator:
     """The fault stream of robot ``index``: ``SeedSequence(seed, spawn_key=(4, index))``."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(FAULT_STREAM, index)))
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/N"`` → ``(K, N)`` with ``1 <= K <= N``; ``""`` → ``(1, 1)``."""
+    if not text:
+        return 1, 1
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise SerialException(f"shard: expected K/N, got {text!r}") from None
+    if not 1 <= k <= n:
+        raise SerialException(f"shard: expected 1 <= K <= N, got {text!r}")
+    return k, n
+
+
+def shard_ids(ids: list[str], shard: str) -> list[str]:
+    """The robots of shard ``"K/N"`` of ``ids``: every N-th from the K-th (all for ``""``)."""
+    k, n = parse_shard(shard)
+    return ids[k - 1 :: n]
 
 
 def default_speed(scenario: S.Scenario) -> float:
@@ -120,6 +145,7 @@ class SimUrl(msgspec.Struct, frozen=True, kw_only=True):
     fault_seed: int | None = None
     quantum_ms: int | None = None
     hands_off: bool = False
+    shard: str = ""
 
     @classmethod
     def parse(cls, url: str) -> SimUrl:

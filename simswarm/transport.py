@@ -21,13 +21,20 @@ import threading
 import time
 
 import msgspec
-import numpy as np
 import serial
 from serial.serialutil import SerialException
 
 from odocal.schemas import scenario as S
 from odocal.simswarm.fleet import Fleet
-from odocal.simswarm.sim_url import SimUrl, corrupt, default_speed, fault_rng, resolve_scenario
+from odocal.simswarm.sim_url import (
+    SimUrl,
+    corrupt,
+    default_speed,
+    fault_rng,
+    resolve_scenario,
+    shard_ids,
+)
+from odocal.simswarm.usb_link import UsbLink
 
 BOOTLOADER_S = 8.0
 #: Virtual clock: every robot idle and no host write for this long (wall s): rest in real time
@@ -39,32 +46,6 @@ def register() -> None:
     """Make pyserial's ``serial_for_url`` understand ``sim://`` (idempotent)."""
     if "odocal.simswarm" not in serial.protocol_handler_packages:
         serial.protocol_handler_packages.append("odocal.simswarm")
-
-
-class UsbLink:
-    """One robot's USB link as the host sees it: the handle a ``sim://`` port does I/O with.
-    Its fields belong to the :class:`FleetHost` and change only under the host's lock."""
-
-    def __init__(
-        self, index: int, robot_id: str, rng: np.random.Generator, lock: threading.RLock
-    ) -> None:
-        self.index = index
-        self.robot_id = robot_id
-        self.rng = rng
-        self.port: object | None = None  # the open protocol_sim.Serial
-        self.to_host = bytearray()
-        self.plugged = True
-        self.unplug_at: float | None = None
-        self.replug_at: float | None = None
-        self.loss = self.flip = 0.0
-        # virtual clock: the reader blocks on its own condition (the host's lock): an advance
-        # wakes only the readers it satisfies
-        self.wake = threading.Condition(lock)
-        self.waiting = False
-        self.polled = False  # the last call was an empty in_waiting poll
-        self.need = 0
-        self.deadline = 0  # control step at which the pending read times out
-        self.cancelled = False  # cancel_read(): the current or next read returns at once
 
 
 class FleetHost:
@@ -82,6 +63,8 @@ class FleetHost:
         Time quantum of the virtual clock (default one control period; ``sim_url``).
     hands_off
         The fleet's hands-off station mode (:class:`~odocal.simswarm.fleet.Fleet`).
+    shard
+        ``K/N``: only that shard of the scenario's robots (:func:`~.sim_url.shard_ids`).
 
     Notes
     -----
@@ -100,10 +83,12 @@ class FleetHost:
         fault_seed: int | None = None,
         quantum_ms: int | None = None,
         hands_off: bool = False,
+        shard: str = "",
     ) -> None:
         if clock not in ("realtime", "virtual"):
             raise SerialException(f"sim://: clock must be realtime or virtual, got {clock!r}")
-        self.fleet = Fleet(scenario, hands_off=hands_off)
+        ids = shard_ids([t.id for t in scenario.robots()], shard) if shard else None
+        self.fleet = Fleet(scenario, hands_off=hands_off, robots=ids)
         self.clock = clock
         self.speed = default_speed(scenario) if speed is None else speed
         control_ms = self.fleet.control_ms
@@ -473,14 +458,16 @@ def host_for(url: str | SimUrl) -> FleetHost:
     the fleet behind a port with ``host_for(url).fleet``."""
     u = SimUrl.parse(url) if isinstance(url, str) else url
     path = resolve_scenario(u.scenario)
-    key = (str(path), u.seed, u.clock, u.speed, u.fault_seed, u.quantum_ms, u.hands_off)
+    key = (str(path), u.seed, u.clock, u.speed, u.fault_seed, u.quantum_ms, u.hands_off, u.shard)
     with _HOSTS_LOCK:
         host = _HOSTS.get(key)
         if host is None:
             scn = S.load_scenario(path)
             if u.seed is not None:
                 scn = msgspec.structs.replace(scn, seed=u.seed)
-            host = FleetHost(scn, u.clock, u.speed, u.fault_seed, u.quantum_ms, u.hands_off)
+            host = FleetHost(
+                scn, u.clock, u.speed, u.fault_seed, u.quantum_ms, u.hands_off, u.shard
+            )
             _HOSTS[key] = host
         return host
 
