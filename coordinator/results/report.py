@@ -10,6 +10,9 @@ README); output, in one directory:
 ``fig7_orientation.png``      UMBmark orientation error, before/after, per robot
 ``fig8_euclidean.png``        UMBmark Euclidean return error, before/after, per robot
 
+Above :data:`~.fleet_figures.PER_ROBOT_MAX` robots figures 4, 6, 7 and 8 show the fleet's
+distributions instead of one marker per robot (:mod:`.fleet_figures`).
+
 Figures use matplotlib's non-interactive Agg backend (no display needed).
 """
 
@@ -23,6 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from odocal.coordinator.results import fleet_figures  # noqa: E402
 from odocal.coordinator.results.fleet_text import fleet_markdown  # noqa: E402
 from odocal.coordinator.results.statistics_text import (  # noqa: E402
     appendix_markdown,
@@ -48,6 +52,9 @@ def _linear(robot: dict, phase: str) -> list[float]:
 
 
 def _fig_dimensions(results: dict, path: Path) -> None:
+    if len(results["robots"]) > fleet_figures.PER_ROBOT_MAX:
+        fleet_figures.fig_dimensions(results, path)
+        return
     robots = sorted(results["robots"])
     estimators = sorted({e for r in results["robots"].values() for e in r.get("estimates", {})})
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
@@ -128,6 +135,9 @@ def _fig_umbmark(results: dict, path: Path) -> None:
 
 
 def _fig_before_after(results: dict, path: Path, values, ylabel: str, title: str) -> None:
+    if len(results["robots"]) > fleet_figures.PER_ROBOT_MAX:
+        fleet_figures.fig_before_after(results, path, values, ylabel, title)
+        return
     robots = sorted(results["robots"])
     fig, ax = plt.subplots(figsize=(max(5, 0.5 * len(robots) + 2), 3.8))
     for k, (phase, label) in enumerate(PHASE_NAMES):
