@@ -6,7 +6,8 @@ real robot — each reaching its robot through the simulator's serial URL
 (:class:`~odocal.simswarm.transport.FleetHost`). Besides what the agents publish, the fleet
 publishes what only a simulator knows:
 
-* ``robot/<id>/truth``: :class:`~odocal.schemas.bus.TruthBatch` es of true poses (DROP);
+* ``robot/<id>/truth``: :class:`~odocal.schemas.bus.TruthBatch` es of true poses every
+  :data:`TRUTH_PERIOD_MS` (DROP);
 * ``robot/<id>/measure``: after every successful UMBmark run, the simulated operator's
   :class:`~odocal.schemas.bus.Measurement` of the real end pose (truth plus ruler and
   angle-gauge noise; BLOCK), with the run's bus run id; in hands-off mode, after every
@@ -68,6 +69,10 @@ VIRTUAL_SERIAL_TIMEOUT_S = 2.0
 #: last samples are flushed before its result). Small batches of a fast fleet would flood the
 #: coordinator's subscriber (100 robots at 20 samples: 1,500 batches per wall second).
 TRUTH_BATCH = 100
+#: Ground-truth period on the bus, ms: the telemetry's (what the recording draws it beside, as a
+#: strip thinned to 0.25 mm anyway); the simulator's own 50 ms doubled what the simulator
+#: publishes and the recording decodes for nothing a viewer sees.
+TRUTH_PERIOD_MS = 100
 
 #: Virtual-clock quantum of a fleet on the bus, ms: a running robot's agent wakes once per
 #: simulated second (for ten telemetry frames) instead of at every 10 ms control period;
@@ -208,6 +213,7 @@ class BusFleet:
         fleet.operator.on_measurement = self._on_measurement
         if self.publish_truth:
             fleet.truth.batch = TRUTH_BATCH
+            fleet.truth.every = max(1, TRUTH_PERIOD_MS // fleet.control_ms)
             fleet.truth.on_batch = self._on_truth
         self._thread.start()
         for agent in self.agents.values():

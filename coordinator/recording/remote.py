@@ -8,9 +8,10 @@ coordinator's :class:`~odocal.coordinator.fleet_bus.FleetBus` gives it every tel
 truth sample undecoded (``on_bulk``: nothing in the coordinator decodes them any more) and every
 result, on the bus's own ordered thread, so the child sees a run's samples before its result.
 They are queued here and written to the child's stdin by a writer thread (a slow recording
-never stalls the bus; beyond :data:`QUEUE_LIMIT` bulk payloads waiting, new ones are dropped and
-counted in :attr:`RemoteRerun.dropped`). The child sends back each completed run's packed
-samples, which :attr:`keep` (the store) receives on a reader thread.
+never stalls the bus; beyond :data:`QUEUE_BYTES` of bulk payloads waiting, new ones are dropped
+and counted in :attr:`RemoteRerun.dropped`: the coordinator's memory stays bounded). The child
+sends back each completed run's packed samples, which :attr:`keep` (the store) receives on a
+reader thread.
 
 With ``--rerun off`` there is no process: :func:`recording_from_args` returns a
 :class:`CampaignRerun` on a recorder that records nothing.
@@ -39,8 +40,9 @@ from odocal.coordinator.recording.sinks import SinkSpec
 
 log = logging.getLogger(__name__)
 
-#: Bulk payloads (telemetry, truth) waiting for the child beyond which new ones are dropped.
-QUEUE_LIMIT = 200_000
+#: Bytes of bulk payloads (telemetry, truth) waiting for the child beyond which new ones are
+#: dropped.
+QUEUE_BYTES = 128 << 20
 #: How long closing waits for the child to finish its file (s).
 CLOSE_TIMEOUT_S = 600.0
 _OPTIONS = (("rerun_path", "--rerun-path"), ("rerun_url", "--rerun-url"),
@@ -85,7 +87,7 @@ class RemoteRerun:
         self.path = Path(path) if path else None
         self._done = threading.Event()
         self._queue: queue.Queue[tuple[bool, bytes] | None] = queue.Queue()
-        self._bulk = 0  # bulk frames queued, not yet written
+        self._bulk = 0  # bytes of bulk frames queued, not yet written
         self._lock = threading.Lock()
         self._closed = False
         self._writer = threading.Thread(target=self._write, name="rerun-out", daemon=True)
@@ -103,10 +105,10 @@ class RemoteRerun:
             if self._closed:
                 return
             if bulk:
-                if self._bulk >= QUEUE_LIMIT:
+                if self._bulk + len(data) > QUEUE_BYTES:
                     self.dropped["bulk payloads over the queue limit"] += 1
                     return
-                self._bulk += 1
+                self._bulk += len(data)
         self._queue.put((bulk, data))
 
     def _write(self) -> None:
@@ -116,7 +118,7 @@ class RemoteRerun:
                 bulk, data = item
                 if bulk:
                     with self._lock:
-                        self._bulk -= 1
+                        self._bulk -= len(data)
                 out.write(data)
                 if self._queue.empty():
                     out.flush()

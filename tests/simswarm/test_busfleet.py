@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import queue
 
+import numpy as np
 import pytest
 from tests_support import wait_for as support_wait_for
 
@@ -12,7 +13,7 @@ from odocal.agent import busclient as BC
 from odocal.agent import zsession as Z
 from odocal.schemas import bus as B
 from odocal.simswarm import transport
-from odocal.simswarm.busfleet import BusFleet, sim_url
+from odocal.simswarm.busfleet import TRUTH_PERIOD_MS, BusFleet, sim_url
 from odocal.simswarm.sim_url import SimUrl
 
 
@@ -84,9 +85,10 @@ def test_runs_truth_and_measurements_arrive_in_order(rig) -> None:
         assert {b.track for b in truth} == {track}
         t = [x for b in truth for x in b.t_ms]
         assert t == sorted(t) and len(t) == len(set(t))
-        # the truth covers the run: 50 ms sampling over the robot's run time
+        # the truth covers the run: sampled every TRUTH_PERIOD_MS over the robot's run time
         dur_ms = results[run_id].t_end_ms - results[run_id].t_start_ms
-        assert len(t) >= 0.8 * dur_ms / 50
+        assert len(t) >= 0.8 * dur_ms / TRUTH_PERIOD_MS
+        assert set(np.diff(t)) == {TRUTH_PERIOD_MS}
     m = measured["u1"]
     assert m.robot_id == "r00" and m.source == "simulator"
     scn = fleet.scenario.noise
