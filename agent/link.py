@@ -20,8 +20,8 @@
    ``on_disconnected`` and reopens the port every ``reconnect_interval_s`` until it comes back,
    then handshakes again and reports ``on_connected``.
 
-Callbacks run on the link thread and must not block on the link (no :meth:`request` from
-inside them: the thread that would read the reply is the one waiting).
+Callbacks run on the link thread (``served``: the port's) and must not block on the link (no
+:meth:`request` from inside them: the thread that would read the reply is the one waiting).
 """
 
 from __future__ import annotations
@@ -132,6 +132,9 @@ class SerialLink:
         Result, unsolicited Hello).
     on_idle
         ``f()`` on every pass of the read loop (about every ``read_timeout_s``).
+    served
+        Once connected, let a port that can (``serve(on_bytes, on_lost)``: a simulated one on
+        the virtual clock) hand over its bytes to :meth:`feed` instead of this thread reading.
     """
 
     def __init__(
@@ -147,6 +150,7 @@ class SerialLink:
         hello_attempts: int = 4,
         reconnect_interval_s: float = 0.25,
         read_timeout_s: float = 0.02,
+        served: bool = False,
     ) -> None:
         if baudrate == FORBIDDEN_BAUD:
             raise ValueError("1200 baud resets a 3pi+ into its bootloader: refusing")
@@ -160,6 +164,7 @@ class SerialLink:
         self.hello_attempts = hello_attempts
         self.reconnect_interval_s = reconnect_interval_s
         self.read_timeout_s = read_timeout_s
+        self.served = served
 
         self.state = "disconnected"  # connected | disconnected | incompatible
         self.hello: sp.Hello | None = None
@@ -382,11 +387,8 @@ class SerialLink:
                                 f"{sp.PROTOCOL_VERSION}: update the firmware or the agent"
                             )
                         return msg
-                    if (
-                        isinstance(msg, sp.Reject)
-                        and msg.ref_seq == seq
-                        and msg.reason == sp.RejectReason.PROTOCOL_VERSION
-                    ):
+                    refused = isinstance(msg, sp.Reject) and msg.ref_seq == seq
+                    if refused and msg.reason == sp.RejectReason.PROTOCOL_VERSION:
                         raise IncompatibleRobot(
                             f"{self.url}: the robot rejected serial protocol version "
                             f"{sp.PROTOCOL_VERSION}: update the firmware or the agent"
@@ -411,10 +413,36 @@ class SerialLink:
             hello.protocol_version,
         )
         self._call(self.on_connected, hello)
+        if self.served and self._serve_from_port():
+            return
         while not self._stop.is_set():
             for msg in self._read():
                 self._dispatch(msg)
             self._call(self.on_idle)
+
+    def _serve_from_port(self) -> bool:
+        """Served until stop or the cable goes (then raises as a read would); or ``False``."""
+        port, lost = self._port, threading.Event()
+        serve = getattr(port, "serve", None)
+        if serve is None or not serve(self.feed, lost.set):
+            return False
+        try:
+            while not self._stop.wait(0.5) and not lost.is_set():
+                pass
+        finally:
+            port.unserve()
+        if lost.is_set():
+            raise serial.SerialException("read failed: device disconnected")
+        return True
+
+    def feed(self, data: bytes) -> None:
+        """Bytes the port handed over (served): decoded and dispatched as read ones, idle."""
+        if data:
+            msgs = self._decoder.feed(data)
+            self.stats.frames_rx += len(msgs)
+            for msg in msgs:
+                self._dispatch(msg)
+        self._call(self.on_idle)
 
     def _dispatch(self, msg: sp.Message) -> None:
         if isinstance(msg, _REPLY_TYPES):

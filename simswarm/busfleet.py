@@ -189,8 +189,9 @@ class BusFleet:
         self.urls = {rid: sim_url(rid, self.scenario_path, **url_opts) for rid in chosen}
         self.host = transport.host_for(next(iter(self.urls.values())))
         options = dict(agent_options or {})
-        if clock == "virtual":
-            link = {"read_timeout_s": VIRTUAL_READ_TIMEOUT_S, **options.get("link_options", {})}
+        if clock == "virtual":  # served links: one pump thread reads for every agent
+            link = {"read_timeout_s": VIRTUAL_READ_TIMEOUT_S, "served": True,
+                    **options.get("link_options", {})}  # fmt: skip
             options["link_options"] = link
             options.setdefault("serial_timeout_s", VIRTUAL_SERIAL_TIMEOUT_S)
         self.agents = {

@@ -96,6 +96,18 @@ class Serial(SerialBase):
     def reset_output_buffer(self) -> None:
         pass
 
+    def serve(self, on_bytes, on_lost) -> bool:
+        """Have the fleet's pump hand this port's bytes to ``on_bytes`` instead of ``read``
+        (:meth:`FleetHost.serve`; ``False``: not on this port, keep reading)."""
+        if not self.is_open or self._host is None or self._link is None:
+            return False
+        return self._host.serve(self._link, on_bytes, on_lost)
+
+    def unserve(self) -> None:
+        """Back to ``read``."""
+        if self._host is not None and self._link is not None:
+            self._host.unserve(self._link)
+
     def cancel_read(self) -> None:
         if self._host is not None and self._link is not None:
             self._host.cancel_read(self._link)

@@ -21,11 +21,14 @@ import threading
 import time
 
 import msgspec
+import numpy as np
 import serial
 from serial.serialutil import SerialException
 
 from odocal.schemas import scenario as S
 from odocal.simswarm.fleet import Fleet
+from odocal.simswarm.realtime_clock import RealtimeClock
+from odocal.simswarm.served import ServedLinks
 from odocal.simswarm.sim_url import (
     SimUrl,
     corrupt,
@@ -69,10 +72,10 @@ class FleetHost:
     Notes
     -----
     The virtual clock has no thread of its own: the last reader to block while every other
-    open port is blocked too drives it (:meth:`_advance_virtual`), a quantum at a time until
-    some blocked reader has its bytes or its timeout; it wakes only those, one at a time (the
-    next when the one before blocks again: :meth:`_next_turn`), so they never contend for the
-    lock and the GIL. While the fleet is idle it rests at real-time pace until a host writes.
+    open port (and the served links' pump, :meth:`serve`) is blocked too drives it
+    (:meth:`_advance_virtual`), a quantum at a time until some blocked reader has its bytes or
+    its timeout; it wakes only those, one at a time (:meth:`_next_turn`). While the fleet is
+    idle it rests at real-time pace until a host writes. The realtime clock: :mod:`.realtime_clock`.
     """
 
     def __init__(
@@ -111,18 +114,20 @@ class FleetHost:
         self._turns: collections.deque[UsbLink] = collections.deque()  # released, not yet woken
         #: virtual clock: advances, fleet.step calls, readers woken, idle rests (benchmarks)
         self.stats = {"advances": 0, "step_calls": 0, "wakeups": 0, "step_s": 0.0, "idle_rests": 0}
-        self._thread: threading.Thread | None = None
-        self._stop = False
+        self.realtime = RealtimeClock(self)
+        self.served = ServedLinks(self)
+        self._served: dict[UsbLink, tuple] = {}  # link: (on_bytes, on_lost)
+        self._pump_reader = UsbLink(-1, "(pump)", np.random.default_rng(0), self._lock)
+        self._pump_reader.port = self  # never "gone"
+        self._stopping = False
         self._last_write = time.monotonic()
 
     # ---------------------------------------------------------------------- ports and links
     def link(self, robot_id: str) -> UsbLink:
         """The USB link of ``robot_id`` (:class:`SerialException` if there is no such robot)."""
         if robot_id not in self.fleet.index:
-            raise SerialException(
-                f"sim://{robot_id}: no such robot in the scenario (ids: "
-                f"{', '.join(self.fleet.ids[:8])}{', ...' if self.fleet.n > 8 else ''})"
-            )
+            ids = ", ".join(self.fleet.ids[:8]) + (", ..." if self.fleet.n > 8 else "")
+            raise SerialException(f"sim://{robot_id}: no such robot in the scenario (ids: {ids})")
         return self.links[self.fleet.index[robot_id]]
 
     def attach(self, port: object, url: SimUrl) -> UsbLink:
@@ -144,13 +149,14 @@ class FleetHost:
             self.fleet.connect(link.index, True)
             self.fleet.read(link.index)  # what it sent before the port opened is gone
             if self.clock == "realtime":
-                self._start_thread()
+                self.realtime.start()
             self.cond.notify_all()
             return link
 
     def detach(self, link: UsbLink) -> None:
         """Close the port on ``link``."""
         with self.cond:
+            self.unserve(link)
             if link.port is not None:
                 link.port = None
                 self._open -= 1
@@ -186,6 +192,10 @@ class FleetHost:
             link.replug_at = self.fleet.t + BOOTLOADER_S
 
     def _unplug(self, link: UsbLink) -> None:
+        served = self._served.get(link)
+        if served is not None:  # a served link hears of its cable as a read would
+            self.unserve(link)
+            served[1]()
         link.plugged = False
         link.unplug_at = None
         link.to_host.clear()
@@ -215,10 +225,9 @@ class FleetHost:
                 self._awaiting[link] = fleet.step_index + self.quantum_steps
             self.cond.notify_all()  # a free-running clock resting on an idle fleet wakes up
 
-    def _pump(self) -> tuple[list[UsbLink], bool]:
-        """Move robot output to the open ports (through the faults); apply scheduled faults.
-
-        Returns the links that received bytes and whether a cable changed state.
+    def pump_output(self) -> tuple[list[UsbLink], bool]:
+        """Move robot output to the open ports (through the faults); apply scheduled faults
+        (lock held). Returns the links that received bytes and whether a cable changed state.
         """
         fleet = self.fleet
         got = []
@@ -287,8 +296,48 @@ class FleetHost:
             self.cond.notify_all()
             self._kick()
 
+    # --------------------------------------------------------------------------- served links
+    def serve(self, link: UsbLink, on_bytes, on_lost) -> bool:
+        """Hand ``link``'s output to ``on_bytes(data)`` from the pump thread every quantum
+        (``b""``: the idle tick) instead of a blocking ``read`` (:mod:`.served`); ``on_lost()``
+        when its cable goes. Virtual clock, open port, no faults only (else ``False``)."""
+        faults = link.loss or link.flip or (link.unplug_at, link.replug_at) != (None, None)
+        with self.cond:
+            if self.clock != "virtual" or link.port is None or faults:
+                return False
+            if link not in self._served:
+                self._served[link] = (on_bytes, on_lost)
+                self._open -= 1  # it reads no more: the lockstep does not wait for it
+                if self.served.start():
+                    self._open += 1  # the pump is a reader
+                self.cond.notify_all()
+                self._kick()
+            return True
+
+    def unserve(self, link: UsbLink) -> None:
+        """Back to blocking reads."""
+        with self.cond:
+            if self._served.pop(link, None) is not None and link.port is not None:
+                self._open += 1
+
+    def wait_served(self) -> list[tuple] | None:
+        """The pump's turn: ``[(on_bytes, data)]`` for every served link once one has bytes or
+        a quantum has passed; ``None`` once the host stops."""
+        with self.cond:
+            k, q = self.fleet.step_index, self.quantum_steps
+            timeout = ((k // q + 1) * q - k) * self.fleet.control_ms / 1000.0
+            if not self._stopping:
+                self._read_virtual(self._pump_reader, 1 << 62, timeout, take=False)
+            if self._stopping:
+                return None
+            take = self._take
+            return [(cb, take(lk, len(lk.to_host))) for lk, (cb, _) in self._served.items()]
+
     # ------------------------------------------------------------------------- virtual clock
     def _ready(self, link: UsbLink) -> bool:
+        if link is self._pump_reader:
+            due = self._stopping or self.fleet.step_index >= link.deadline
+            return due or any(lk.to_host for lk in self._served)
         gone = not link.plugged or link.port is None or link.cancelled
         return gone or len(link.to_host) >= link.need or self.fleet.step_index >= link.deadline
 
@@ -318,7 +367,7 @@ class FleetHost:
         (lock held)."""
         self._next_turn()
         if self._waiting and self._waiting >= self._open:
-            next(lk for lk in self.links if lk.waiting).wake.notify()
+            next(lk for lk in (*self.links, self._pump_reader) if lk.waiting).wake.notify()
 
     def _read_virtual(
         self, link: UsbLink, size: int, timeout: float | None, take: bool = True
@@ -354,7 +403,7 @@ class FleetHost:
         is batched per quantum)."""
         fleet = self.fleet
         self.stats["advances"] += 1
-        waiting = [lk for lk in self.links if lk.waiting]
+        waiting = [lk for lk in (*self.links, self._pump_reader) if lk.waiting]
         first_deadline = min(lk.deadline for lk in waiting)
         q = self.quantum_steps
         awaiting = self._awaiting
@@ -392,7 +441,7 @@ class FleetHost:
             fleet.step(n)
             self.stats["step_s"] += time.perf_counter() - t0
             self.stats["step_calls"] += 1
-            got, changed = self._pump()
+            got, changed = self.pump_output()
             replied = False
             if awaiting and got:
                 for lk in got:
@@ -405,48 +454,13 @@ class FleetHost:
                 or (bool(got) and fleet.step_index % q == 0)
             )
 
-    # ------------------------------------------------------------------------ realtime clock
-    def _start_thread(self) -> None:
-        if self._thread is None or not self._thread.is_alive():
-            self._stop = False
-            self._thread = threading.Thread(target=self._run_realtime, daemon=True, name="simclock")
-            self._thread.start()
-
     def stop(self) -> None:
-        """Stop the realtime clock thread (ports stay usable in virtual mode only)."""
+        """Stop the realtime clock's and the served links' threads."""
+        self.realtime.stop()
         with self.cond:
-            self._stop = True
-            self.cond.notify_all()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-
-    def _run_realtime(self) -> None:
-        fleet = self.fleet
-        period = fleet.control_ms / 1000.0
-        with self.cond:
-            wall0, step0 = time.monotonic(), fleet.step_index
-            while not self._stop:
-                if not any(lk.port is not None for lk in self.links):
-                    self.cond.wait(0.5)
-                    wall0, step0 = time.monotonic(), fleet.step_index
-                    continue
-                if self.speed <= 0:  # as fast as possible; resting at real-time pace while
-                    idle = fleet.idle() and not fleet.has_input()  # nothing can happen
-                    fleet.step(1 if idle else 10)
-                    self._pump()
-                    self.cond.notify_all()
-                    self.cond.wait(period if idle else 0)
-                    wall0, step0 = time.monotonic(), fleet.step_index
-                    continue
-                due = step0 + int((time.monotonic() - wall0) * self.speed / period)
-                todo = due - fleet.step_index
-                if todo > 0:
-                    fleet.step(min(todo, 50))
-                    self._pump()
-                    self.cond.notify_all()
-                    continue
-                next_wall = wall0 + (fleet.step_index + 1 - step0) * period / self.speed
-                self.cond.wait(max(0.0, next_wall - time.monotonic()))
+            self._stopping = True
+            self._release(self._pump_reader)
+        self.served.stop()
 
 
 _HOSTS: dict[tuple, FleetHost] = {}
