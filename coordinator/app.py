@@ -27,11 +27,10 @@ from odocal.coordinator.campaign.plan import CampaignConfig
 from odocal.coordinator.campaign.runner import CampaignRunner, CampaignStopped
 from odocal.coordinator.commands.run_options import config_from_args
 from odocal.coordinator.fleet_bus import FleetBus
-from odocal.coordinator.recording.campaign_view import CampaignRerun
-from odocal.coordinator.recording.recorder import recorder_from_args
+from odocal.coordinator.recording.remote import RemoteRerun, recording_from_args
 from odocal.coordinator.results.document import write_results
 from odocal.coordinator.results.report import write_report
-from odocal.coordinator.sim_process import SimFleetProcess, scenario_truths, sim_scenario
+from odocal.coordinator.sim_process import ShardedSimFleet, scenario_truths, sim_scenario
 from odocal.coordinator.store import Store
 
 log = logging.getLogger(__name__)
@@ -78,15 +77,15 @@ def _bus_config(args):
 
 
 def _start_simulator(
-    scenario: Path, fleet: str, endpoints: list[str], out_dir: Path, hands_off: bool
-) -> SimFleetProcess:
-    """The simulated fleet's child process, connected to the coordinator's TCP endpoint."""
+    scenario: Path, fleet: str, endpoints: list[str], out_dir: Path, hands_off: bool, shards: int
+) -> ShardedSimFleet:
+    """The simulated fleet's child process(es), connected to the coordinator's TCP endpoint."""
     endpoint = next((e for e in endpoints if e.startswith("tcp/")), None)
     if endpoint is None:
         raise CampaignSetupError("run-fleet --sim: the coordinator listens on no TCP endpoint")
     level = logging.getLevelName(logging.getLogger().getEffectiveLevel()).lower()
     level = level if level in ("debug", "info", "warning", "error") else "warning"
-    return SimFleetProcess(scenario, fleet, endpoint, out_dir / "sim.log", level, hands_off)
+    return ShardedSimFleet(scenario, fleet, endpoint, out_dir, level, hands_off, shards)
 
 
 def _discover(fb: FleetBus, args, wanted: list[str] | None, endpoints: list[str]) -> list[str]:
@@ -122,7 +121,7 @@ def _warn(what: str, robots: list[str], show: int = 10) -> None:
         print(f"warning: {what}: {', '.join(robots[:show])}{more}", file=sys.stderr)
 
 
-def _write_outputs(results: dict, viz: CampaignRerun, out_dir: Path) -> Path:
+def _write_outputs(results: dict, viz: RemoteRerun, out_dir: Path) -> Path:
     """``results.json``, the recording's results view and the report; the report's path."""
     t0 = time.perf_counter()
     write_results(results, out_dir / "results.json")
@@ -195,11 +194,13 @@ def _run_fleet(args) -> int:
 
         truths: dict[str, dict] = {}
         wanted: list[str] | None = args.robots.split(",") if args.robots else None
-        sim: SimFleetProcess | None = None
+        sim: ShardedSimFleet | None = None
         if scenario is not None:
             truths = scenario_truths(scenario)
             wanted = wanted or sorted(truths)
-            sim = _start_simulator(scenario, fleet, endpoints, out_dir, config.hands_off)
+            sim = _start_simulator(
+                scenario, fleet, endpoints, out_dir, config.hands_off, args.sim_shards
+            )
             stack.callback(sim.stop)
         if args.resume and not wanted:
             wanted = [r["robot_id"] for r in store.robots(cid)]
@@ -233,8 +234,8 @@ def _run_fleet(args) -> int:
             AdaptiveWalk(runner).install()
         signals.stop = runner.abort
         stack.callback(MeasurementDesk(store, fb, cid).close)  # after the runner: it reads back
-        recorder = recorder_from_args(args, cid, out_dir, robots=robots)
-        viz = CampaignRerun(recorder, keep=store.put_telemetry)  # samples kept for a resume
+        # the recording in its own process; the samples it packs are kept for a resume
+        viz = recording_from_args(args, cid, out_dir, robots=robots, keep=store.put_telemetry)
         stack.callback(viz.close)  # before the store closes: a stop keeps what has finished
         if args.resume:
             viz.replay(store, cid)  # the runs done before: the new fleet.rrd holds every run
@@ -275,7 +276,7 @@ def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, ope
     return stack.enter_context(view)
 
 
-def _finish(results: dict, viz: CampaignRerun, out_dir: Path, cid: str, robots: list[str]) -> int:
+def _finish(results: dict, viz: RemoteRerun, out_dir: Path, cid: str, robots: list[str]) -> int:
     """Write the outputs, say how it went; the exit code (0 when every robot calibrated)."""
     report = _write_outputs(results, viz, out_dir)
     n_ok = sum(r["status"] == "calibrated" for r in results["robots"].values())

@@ -6,7 +6,8 @@ real robot — each reaching its robot through the simulator's serial URL
 (:class:`~odocal.simswarm.transport.FleetHost`). Besides what the agents publish, the fleet
 publishes what only a simulator knows:
 
-* ``robot/<id>/truth``: :class:`~odocal.schemas.bus.TruthBatch` es of true poses (DROP);
+* ``robot/<id>/truth``: :class:`~odocal.schemas.bus.TruthBatch` es of true poses every
+  :data:`TRUTH_PERIOD_MS` (DROP);
 * ``robot/<id>/measure``: after every successful UMBmark run, the simulated operator's
   :class:`~odocal.schemas.bus.Measurement` of the real end pose (truth plus ruler and
   angle-gauge noise; BLOCK), with the run's bus run id; in hands-off mode, after every
@@ -49,7 +50,7 @@ from odocal.simswarm import transport
 from odocal.simswarm.fleet import Fleet
 from odocal.simswarm.operator import SerialRunMeasurement
 from odocal.simswarm.scenario_files import add_scenario_argument
-from odocal.simswarm.sim_url import resolve_scenario
+from odocal.simswarm.sim_url import parse_shard, resolve_scenario, shard_ids
 from odocal.simswarm.truth import SerialRunTruth
 
 log = logging.getLogger(__name__)
@@ -70,6 +71,10 @@ VIRTUAL_SERIAL_TIMEOUT_S = 2.0
 #: last samples are flushed before its result). Small batches of a fast fleet would flood the
 #: coordinator's subscriber (100 robots at 20 samples: 1,500 batches per wall second).
 TRUTH_BATCH = 100
+#: Ground-truth period on the bus, ms: the telemetry's (what the recording draws it beside, as a
+#: strip thinned to 0.25 mm anyway); the simulator's own 50 ms doubled what the simulator
+#: publishes and the recording decodes for nothing a viewer sees.
+TRUTH_PERIOD_MS = 100
 
 #: Virtual-clock quantum of a fleet on the bus, ms: a running robot's agent wakes once per
 #: simulated second (for ten telemetry frames) instead of at every 10 ms control period;
@@ -89,6 +94,7 @@ def sim_url(
     seed: int | None = None,
     quantum_ms: int | None = None,
     hands_off: bool = False,
+    shard: str = "",
 ) -> str:
     """The ``sim://`` URL of one robot of ``scenario`` (all robots of one call share a fleet)."""
     query = {"scenario": str(scenario), "clock": clock, "speed": repr(float(speed))}
@@ -104,6 +110,8 @@ def sim_url(
         query["quantum_ms"] = str(quantum_ms)
     if hands_off:
         query["hands_off"] = "1"
+    if shard:
+        query["shard"] = shard
     return f"sim://{robot_id}?{urllib.parse.urlencode(query)}"
 
 
@@ -138,6 +146,10 @@ class BusFleet:
         Publish ground truth on ``robot/<id>/truth``.
     hands_off
         The hands-off station mode (:class:`~odocal.simswarm.fleet.Fleet`; ``sim://…&hands_off=1``).
+    shard
+        ``K/N``: simulate and serve only that shard of the scenario's robots (``sim://…&shard=``;
+        :func:`~odocal.simswarm.sim_url.shard_ids`); other shards run in other processes on
+        the same bus.
     agent_options
         Extra keyword arguments of every :class:`~odocal.agent.bridge.Agent` (on the virtual
         clock its link's ``read_timeout_s`` defaults to :data:`VIRTUAL_READ_TIMEOUT_S`).
@@ -160,6 +172,7 @@ class BusFleet:
         publish_truth: bool = True,
         agent_options: dict | None = None,
         hands_off: bool = False,
+        shard: str = "",
     ) -> None:
         self.session = session
         self.scenario_path = resolve_scenario(str(scenario))
@@ -169,17 +182,20 @@ class BusFleet:
         self.fleet = K.check_chunk(fleet or self.scenario.fleet, "fleet")
         self.keys = K.Keys(self.fleet)
         url_opts = dict(clock=clock, speed=speed, loss=loss, flip=flip, fault_seed=fault_seed,
-                        seed=seed, quantum_ms=quantum_ms, hands_off=hands_off)  # fmt: skip
-        ids = [t.id for t in self.scenario.robots()]
+                        seed=seed, quantum_ms=quantum_ms, hands_off=hands_off,
+                        shard=shard)  # fmt: skip
+        ids = shard_ids([t.id for t in self.scenario.robots()], shard)
         chosen = list(robots) if robots else ids
         unknown = sorted(set(chosen) - set(ids))
         if unknown:
-            raise ValueError(f"robots not in the scenario: {', '.join(unknown)}")
+            where = f"shard {shard}" if shard else "the scenario"
+            raise ValueError(f"robots not in {where}: {', '.join(unknown)}")
         self.urls = {rid: sim_url(rid, self.scenario_path, **url_opts) for rid in chosen}
         self.host = transport.host_for(next(iter(self.urls.values())))
         options = dict(agent_options or {})
-        if clock == "virtual":
-            link = {"read_timeout_s": VIRTUAL_READ_TIMEOUT_S, **options.get("link_options", {})}
+        if clock == "virtual":  # served links: one pump thread reads for every agent
+            link = {"read_timeout_s": VIRTUAL_READ_TIMEOUT_S, "served": True,
+                    **options.get("link_options", {})}  # fmt: skip
             options["link_options"] = link
             options.setdefault("serial_timeout_s", VIRTUAL_SERIAL_TIMEOUT_S)
         self.agents = {
@@ -202,6 +218,7 @@ class BusFleet:
         fleet.operator.on_measurement = self._on_measurement
         if self.publish_truth:
             fleet.truth.batch = TRUTH_BATCH
+            fleet.truth.every = max(1, TRUTH_PERIOD_MS // fleet.control_ms)
             fleet.truth.on_batch = self._on_truth
         self._thread.start()
         for agent in self.agents.values():
@@ -294,12 +311,28 @@ def _speed(text: str) -> float:
     return 0.0 if text in ("max", "inf") else float(text)
 
 
+def _shard(text: str) -> str:
+    try:
+        parse_shard(text)
+    except Exception as exc:  # noqa: BLE001 - argparse reports it
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of ``odocal-sim run`` (scenario, fleet, clock, faults, Zenoh); ``--log-level``
     is every odocal parser's (:class:`odocal.commandline.CommandParser`)."""
     add_scenario_argument(parser)
     parser.add_argument("--fleet", help="fleet name (default: the scenario's)")
     parser.add_argument("--robots", help="comma-separated robot ids to serve (default: all)")
+    parser.add_argument(
+        "--shard",
+        default="",
+        type=_shard,
+        metavar="K/N",
+        help="simulate only the K-th of N shards of the robots (every N-th from the K-th); run "
+        "N processes, K = 1..N, on one bus for a fleet bigger than one core simulates",
+    )
     parser.add_argument(
         "--clock",
         choices=["realtime", "virtual"],
@@ -409,6 +442,7 @@ def main_run(args: argparse.Namespace) -> int:
             robots=args.robots.split(",") if args.robots else None,
             publish_truth=not args.no_truth,
             hands_off=args.hands_off,
+            shard=args.shard,
         ).start()
         if args.listen:
             for loc in Z.listen_locators(session):

@@ -11,6 +11,9 @@ README); output, in one directory:
 ``fig8_euclidean.png``        UMBmark Euclidean return error, before/after, per robot
 ``fig_adaptive_se.png``       adaptive robots only: each one's se against its driving time
 
+Above :data:`~.fleet_figures.PER_ROBOT_MAX` robots figures 4, 6, 7 and 8 show the fleet's
+distributions instead of one marker per robot (:mod:`.fleet_figures`).
+
 Figures use matplotlib's non-interactive Agg backend (no display needed).
 """
 
@@ -24,7 +27,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from odocal.coordinator.results import adaptive  # noqa: E402
+from odocal.coordinator.results import (
+    adaptive,  # noqa: E402
+    fleet_figures,  # noqa: E402
+)
 from odocal.coordinator.results.fleet_text import fleet_markdown  # noqa: E402
 from odocal.coordinator.results.statistics_text import (  # noqa: E402
     appendix_markdown,
@@ -50,6 +56,9 @@ def _linear(robot: dict, phase: str) -> list[float]:
 
 
 def _fig_dimensions(results: dict, path: Path) -> None:
+    if len(results["robots"]) > fleet_figures.PER_ROBOT_MAX:
+        fleet_figures.fig_dimensions(results, path)
+        return
     robots = sorted(results["robots"])
     estimators = sorted({e for r in results["robots"].values() for e in r.get("estimates", {})})
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
@@ -136,6 +145,9 @@ def _legend(ax, **kwargs) -> None:
 
 
 def _fig_before_after(results: dict, path: Path, values, ylabel: str, title: str) -> None:
+    if len(results["robots"]) > fleet_figures.PER_ROBOT_MAX:
+        fleet_figures.fig_before_after(results, path, values, ylabel, title)
+        return
     robots = sorted(results["robots"])
     fig, ax = plt.subplots(figsize=(max(5, 0.5 * len(robots) + 2), 3.8))
     for k, (phase, label) in enumerate(PHASE_NAMES):
