@@ -33,7 +33,7 @@ from odocal import commandline
 from odocal.agent import ports
 from odocal.agent import zsession as Z
 from odocal.agent.bridge import Agent
-from odocal.agent.link import DEFAULT_BAUD, FORBIDDEN_BAUD
+from odocal.agent.ports import DEFAULT_BAUD, FORBIDDEN_BAUD
 from odocal.agent.waiting import WaitNotice
 from odocal.schemas import keys as K
 

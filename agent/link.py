@@ -4,9 +4,9 @@
 
 1. opens the port with :func:`serial.serial_for_url` (so ``/dev/ttyACM0``, ``/dev/pts/N``,
    ``socket://``, ``loop://`` and the simulator's ``sim://`` URL, whose handler package is in
-   :data:`URL_HANDLER_PACKAGES`, all work) at
-   :data:`DEFAULT_BAUD`; **1200 baud is refused**: opening a 3pi+ (ATmega32U4, Caterina
-   bootloader) at 1200 baud resets it into the bootloader;
+   :data:`~odocal.agent.ports.URL_HANDLER_PACKAGES`, all work) at
+   :data:`~odocal.agent.ports.DEFAULT_BAUD`; **1200 baud is refused**: opening a 3pi+
+   (ATmega32U4, Caterina bootloader) at 1200 baud resets it into the bootloader;
 2. handshakes: sends ``HelloReq`` and waits for ``Hello`` (re-sent a few times); a robot that
    speaks another protocol version (``Hello.protocol_version`` or a ``Reject(protocol_version)``)
    is refused: the link goes to state ``incompatible`` and stops;
@@ -39,19 +39,14 @@ from dataclasses import dataclass, field
 
 import serial
 
+from odocal.agent.ports import DEFAULT_BAUD, FORBIDDEN_BAUD, open_port
 from odocal.agent.robot_clock import RobotClock
 from odocal.agent.waiting import NO_HELLO, WaitNotice, open_failure
 from odocal.schemas import serial_protocol as sp
 
 log = logging.getLogger(__name__)
 
-DEFAULT_BAUD = 115200
-FORBIDDEN_BAUD = 1200
 _REPLY_TYPES = (sp.Params, sp.Accept, sp.Reject, sp.Error, sp.Ack)
-
-#: Packages holding pyserial URL handlers beyond pyserial's own: ``odocal.simswarm`` serves
-#: ``sim://`` (its ``protocol_sim`` module, imported by pyserial when such a URL is opened).
-URL_HANDLER_PACKAGES = ("odocal.simswarm",)
 
 
 class LinkError(RuntimeError):
@@ -72,38 +67,6 @@ class RequestTimeout(LinkError):
 
 class IncompatibleRobot(LinkError):
     """The robot speaks another serial protocol version."""
-
-
-def register_url_handlers(packages: tuple[str, ...] = URL_HANDLER_PACKAGES) -> None:
-    """Add ``packages`` to :data:`serial.protocol_handler_packages` (idempotent).
-
-    pyserial imports ``<package>.protocol_<scheme>`` only when a ``<scheme>://`` URL is opened,
-    so naming a package here imports nothing; a package that is not installed is skipped.
-    """
-    for name in packages:
-        if name not in serial.protocol_handler_packages:
-            serial.protocol_handler_packages.append(name)
-
-
-def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> serial.SerialBase:
-    """Open ``url`` with pyserial, never at 1200 baud.
-
-    Raises
-    ------
-    ValueError
-        For ``baudrate == 1200``.
-    serial.SerialException
-        If the port cannot be opened.
-    """
-    if baudrate == FORBIDDEN_BAUD:
-        raise ValueError("1200 baud resets a 3pi+ into its bootloader: refusing to open at 1200")
-    register_url_handlers()
-    port = serial.serial_for_url(url, do_not_open=True)
-    port.baudrate = baudrate
-    port.timeout = timeout
-    port.write_timeout = 1.0
-    port.open()
-    return port
 
 
 @dataclass

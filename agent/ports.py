@@ -5,12 +5,16 @@ A 3pi+ 32U4 enumerates as a USB CDC serial port with Pololu's vendor id :data:`P
 :func:`serial_ports` lists what :func:`serial.tools.list_ports.comports` finds, each marked
 when its vendor id is Pololu's; :func:`robot_port` is ``--port auto``: the one such port, or
 :class:`PortNotFound` saying why not (none, or several: which ones) and what to do.
+
+:func:`open_port` opens one with pyserial's ``serial_for_url`` (device paths and URLs alike,
+the simulator's ``sim://`` included) and never at 1200 baud.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import serial
 from serial.tools import list_ports
 from serial.tools.list_ports_common import ListPortInfo
 
@@ -20,6 +24,45 @@ POLOLU_VID = 0x1FFB
 THREEPI_PLUS_PID = 0x2300
 #: The ``--port`` value that asks for :func:`robot_port`.
 AUTO = "auto"
+
+DEFAULT_BAUD = 115200
+FORBIDDEN_BAUD = 1200
+
+#: Packages holding pyserial URL handlers beyond pyserial's own: ``odocal.simswarm`` serves
+#: ``sim://`` (its ``protocol_sim`` module, imported by pyserial when such a URL is opened).
+URL_HANDLER_PACKAGES = ("odocal.simswarm",)
+
+
+def register_url_handlers(packages: tuple[str, ...] = URL_HANDLER_PACKAGES) -> None:
+    """Add ``packages`` to :data:`serial.protocol_handler_packages` (idempotent).
+
+    pyserial imports ``<package>.protocol_<scheme>`` only when a ``<scheme>://`` URL is opened,
+    so naming a package here imports nothing; a package that is not installed is skipped.
+    """
+    for name in packages:
+        if name not in serial.protocol_handler_packages:
+            serial.protocol_handler_packages.append(name)
+
+
+def open_port(url: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> serial.SerialBase:
+    """Open ``url`` with pyserial, never at 1200 baud.
+
+    Raises
+    ------
+    ValueError
+        For ``baudrate == 1200``.
+    serial.SerialException
+        If the port cannot be opened.
+    """
+    if baudrate == FORBIDDEN_BAUD:
+        raise ValueError("1200 baud resets a 3pi+ into its bootloader: refusing to open at 1200")
+    register_url_handlers()
+    port = serial.serial_for_url(url, do_not_open=True)
+    port.baudrate = baudrate
+    port.timeout = timeout
+    port.write_timeout = 1.0
+    port.open()
+    return port
 
 
 class PortNotFound(LookupError):

@@ -212,17 +212,7 @@ def _run_fleet(args) -> int:
         if signals.signum is not None:
             print("run-fleet: stopped during discovery; nothing was run", file=sys.stderr)
             return signals.exit_code
-        unattended = scenario is not None or args.unattended
-        if not unattended and not sys.stdin.isatty():
-            raise CampaignSetupError(
-                "run-fleet: this campaign needs a person at this terminal (placing robots, "
-                "reading UMBmark end poses) and stdin is not a terminal; run it in a terminal, "
-                "or pass --unattended (nobody is asked: runs start at once, measurements come "
-                "from `odocal-coordinator measure` on the bus)"
-            )
-        # hands-off, a placed robot waits for its button: the runs before it start by themselves
-        button = config.hands_off or not args.no_button
-        operator = AutoOperator() if unattended else TerminalOperator(button=button)
+        operator = _operator(args, config, simulated=scenario is not None)
         view = _live_view(args, store, cid, config, robots, operator, stack)
         runner = CampaignRunner(
             store, fb, cid, fleet, robots, config, operator=operator, truths=truths,
@@ -256,6 +246,22 @@ def _run_fleet(args) -> int:
             )
             return signals.exit_code if signals.signum else 1
         return _finish(results, viz, out_dir, cid, robots)
+
+
+def _operator(args, config: CampaignConfig, *, simulated: bool):
+    """Who starts the runs and measures: nobody (simulation, ``--unattended``) or the person at
+    this terminal, which must then be one."""
+    if simulated or args.unattended:
+        return AutoOperator()
+    if not sys.stdin.isatty():
+        raise CampaignSetupError(
+            "run-fleet: this campaign needs a person at this terminal (placing robots, "
+            "reading UMBmark end poses) and stdin is not a terminal; run it in a terminal, "
+            "or pass --unattended (nobody is asked: runs start at once, measurements come "
+            "from `odocal-coordinator measure` on the bus)"
+        )
+    # hands-off, a placed robot waits for its button: the runs before it start by themselves
+    return TerminalOperator(button=config.hands_off or not args.no_button)
 
 
 def _live_view(args, store: Store, cid: str, config: CampaignConfig, robots, operator, stack):

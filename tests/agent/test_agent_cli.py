@@ -19,9 +19,9 @@ from odocal.agent import ports
 SIM_REGISTRATION = """
 import sys
 import serial
-from odocal.agent import link
-link.register_url_handlers()
-link.register_url_handlers()
+from odocal.agent import ports
+ports.register_url_handlers()
+ports.register_url_handlers()
 assert serial.protocol_handler_packages.count("odocal.simswarm") == 1
 assert not any(m.startswith("odocal.simswarm") for m in sys.modules), "imported too early"
 port = serial.serial_for_url("sim://r00?scenario=default&clock=virtual", do_not_open=True)

@@ -13,6 +13,7 @@ import threading
 import pytest
 
 from odocal.agent import link as L
+from odocal.agent import ports
 from odocal.schemas import serial_protocol as sp
 from odocal.simswarm import transport
 
@@ -93,12 +94,12 @@ class SocketRobot:
 
 def test_1200_baud_is_never_used() -> None:
     with pytest.raises(ValueError, match="bootloader"):
-        L.open_port(SIM, baudrate=1200)
+        ports.open_port(SIM, baudrate=1200)
     with pytest.raises(ValueError, match="bootloader"):
         L.SerialLink(SIM, baudrate=1200)
-    port = L.open_port(SIM)
+    port = ports.open_port(SIM)
     try:
-        assert port.baudrate == L.DEFAULT_BAUD == 115200
+        assert port.baudrate == ports.DEFAULT_BAUD == 115200
     finally:
         port.close()
 
