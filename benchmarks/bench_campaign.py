@@ -65,7 +65,7 @@ from benchmarks.procwatch import Tree
 
 #: Big fleets: the agents take a while to come up, and the run timeout is wall-clock while the
 #: virtual clock runs slower than real time for hundreds of robots.
-BIG_ARGS = ["--discovery-timeout", "900", "--run-timeout", "7200"]
+BIG_ARGS = ["--discovery-timeout", "900", "--run-timeout", "3600"]  # the bound run-fleet takes
 
 
 def _robots_finished(db: Path, n: int) -> bool:
