@@ -120,6 +120,8 @@ class ParamsSync:
             return
         current = self._in_force
         if current is not None and sp.params_to_wire(current) == sp.params_to_wire(wanted):
+            # said again: the coordinator publishes again when it missed the announcement
+            self._agent.publish_event("params_in_force", params=current, detail="already in force")
             return
         run = self._agent.runs.current
         if run is not None:

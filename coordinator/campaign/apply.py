@@ -40,12 +40,22 @@ class ParamsApplier:
     estimator
         The estimator whose values are applied; ``joint`` (or the first available) if the
         campaign did not produce it for a robot.
+    confirm_timeout_s
+        How long each publication waits for the agent's announcement before its ``info`` is
+        asked (the announcement may be late behind a busy bus, or lost).
     """
 
     def __init__(
-        self, store: Store, fleet_bus: FleetBus, fleet: str, campaign_id: str, estimator: str
+        self,
+        store: Store,
+        fleet_bus: FleetBus,
+        fleet: str,
+        campaign_id: str,
+        estimator: str,
+        confirm_timeout_s: float = CONFIRM_TIMEOUT_S,
     ) -> None:
         self.store = store
+        self.confirm_timeout_s = confirm_timeout_s
         self.bus = fleet_bus
         self.fleet = fleet
         self.campaign_id = campaign_id
@@ -87,13 +97,29 @@ class ParamsApplier:
     def apply(self, robot: str, estimates: Mapping[str, dict], current: RobotParams) -> RobotParams:
         """Approve, publish and wait until the robot confirms the set in force."""
         approved = self.approve(robot, estimates, current)
+        info = None
         for _ in range(PUBLISH_TRIES):
             self.bus.publish_params(robot, approved)
-            got = self.bus.wait_params_in_force(robot, approved.version, CONFIRM_TIMEOUT_S)
+            got = self.bus.wait_params_in_force(robot, approved.version, self.confirm_timeout_s)
+            if got is None:  # the announcement may be late or lost: ask the agent directly
+                info = self.bus.info(robot)
+                if info is not None and info.params is not None:
+                    got = info.params if info.params.version >= approved.version else None
             if got is None:
                 continue
             if got.dimensions() != approved.dimensions() or got.version != approved.version:
                 raise ApplyError(f"robot reports other parameters in force: {got}")
             self.store.mark_in_force(self.fleet, robot, approved.version)
             return approved
-        raise ApplyError(f"parameters v{approved.version} not confirmed in force by the agent")
+        raise ApplyError(
+            f"parameters v{approved.version} not confirmed in force by the agent ({_state(info)})"
+        )
+
+
+def _state(info) -> str:
+    """What the agent last said of itself, for the error message."""
+    if info is None:
+        return "its info did not answer"
+    version = info.params.version if info.params is not None else None
+    run = f", run {info.current_run_id}" if info.current_run_id else ""
+    return f"it reports state {info.state}{run}, parameters v{version}"

@@ -119,6 +119,7 @@ class CampaignRunner:
         self.store_error: StoreError | None = None
         #: messages not stored because they did not belong (by kind): see :meth:`_belongs`
         self.refused: Counter[str] = Counter()
+        self._refused_runs: set[tuple[str, str]] = set()  # logged once each, then counted
         self._events_per_run: dict[str, int] = {}
         fleet_bus.on_result.append(self._persist_result)
         fleet_bus.on_event.append(self._persist_event)
@@ -135,7 +136,12 @@ class CampaignRunner:
             return True
         with self.progress.lock:
             self.refused[what] += 1
-        log.warning("dropped a %s for %s from robot %s (not its open run)", what, run_id, robot)
+            first = (what, run_id) not in self._refused_runs
+            self._refused_runs.add((what, run_id))
+        (log.warning if first else log.debug)(
+            "dropped a %s for %s from robot %s (not its open run)%s",
+            what, run_id, robot, "; more are counted, not logged" if first else "",
+        )  # fmt: skip
         return False
 
     def _persist_result(self, msg: bus.RunResult, raw: bytes) -> None:

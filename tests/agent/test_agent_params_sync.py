@@ -104,3 +104,17 @@ def test_adopt_takes_the_hellos_set_and_remembers_written_provenance() -> None:
     assert again is not None and again.provenance == provenance
     bad = msgspec.structs.replace(WANTED, half_wheelbase_mm=1.0)
     assert agent.params.adopt(_hello(bad)) is None and agent.params.in_force is None
+
+
+def test_a_set_published_again_is_announced_again_not_written_again() -> None:
+    # the coordinator publishes again when it missed the announcement: answer, do not rewrite
+    agent = StubAgent(ScriptedLink(params_reply(WANTED), params_reply(WANTED)))
+    approved = B.ApprovedParams(robot_id="A", params=WANTED)
+    agent.params.apply(approved, "publication")
+    agent.params.apply(approved, "publication")
+    assert [type(m) for m in agent.link.sent] == [sp.ParamsSet, sp.ParamsGet]
+    in_force = agent.params.in_force
+    assert agent.events == [
+        ("params_in_force", {"params": in_force, "detail": "written and read back"}),
+        ("params_in_force", {"params": in_force, "detail": "already in force"}),
+    ]
