@@ -48,6 +48,15 @@ SIGNAL_GROUPS = (
     ("wheel_speed", "wheel speeds (mm/s)"),
     ("counts", "encoder counts"),
 )
+#: The firmware's tick rule (``firmware/odocal3pi/src/config.h``: ``TICK_RISE``,
+#: ``TICK_FALL``; ``simswarm.firmware.FirmwareConfig`` threshold 500, hysteresis 100): a tick
+#: is a rising edge of DN1 or DN5 (calibrated, 0..1000, every 10 ms control period) through
+#: ``TICK_RISE``; that sensor is re-armed once it reads at or below ``TICK_FALL``.
+TICK_RISE = 500.0
+TICK_FALL = 400.0
+#: Which of DN1..DN5 the tick rule watches, and which steer the line following.
+TICK_SENSORS = (True, False, False, False, True)
+LINE_SENSORS = (False, True, True, True, False)
 
 
 def robot_path(robot: str) -> str:
@@ -80,6 +89,28 @@ def robot_colour(index: int) -> tuple[int, int, int]:
     return (int(255 * rgb[0]), int(255 * rgb[1]), int(255 * rgb[2]))
 
 
+def _sensor_view(robot: str, which: str, window: rrb.VisibleTimeRange) -> rrb.TimeSeriesView:
+    """One robot's line sensors: ``which`` = ``"tick"`` (DN1, DN5 with the firmware's tick
+    levels and the rising edges used) or ``"line"`` (DN2..DN4, the line following)."""
+    sens = signals_path(robot, "sensors")
+    tick = which == "tick"
+    visible = rr.SeriesLines.from_fields(visible_series=TICK_SENSORS if tick else LINE_SENSORS)
+    name = (
+        f"{robot}: tick sensors DN1, DN5 (tick at ≥ {TICK_RISE:.0f}, re-armed at ≤ {TICK_FALL:.0f})"
+        if tick
+        else f"{robot}: line sensors DN2, DN3, DN4 (line following)"
+    )
+    return rrb.TimeSeriesView(
+        origin=sens,
+        contents=[f"+ {sens}", f"+ {sens}/threshold", f"+ {sens}/edges"] if tick else [sens],
+        name=name,
+        time_ranges=window,
+        overrides={sens: visible},
+        axis_y=rrb.ScalarAxis(range=(-20.0, 1020.0), zoom_lock=False),
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
+    )
+
+
 def _signals(robots: Sequence[str], window_s: float) -> rrb.Container | rrb.View:
     window = rrb.VisibleTimeRange(
         TIMELINE,
@@ -90,16 +121,17 @@ def _signals(robots: Sequence[str], window_s: float) -> rrb.Container | rrb.View
         return rrb.TimeSeriesView(origin="fleet", name="Signals (all robots)", time_ranges=window)
     tabs = []
     for robot in robots:
-        views = [
+        views = [_sensor_view(robot, "tick", window), _sensor_view(robot, "line", window)]
+        views += [
             rrb.TimeSeriesView(
                 origin=signals_path(robot, group),
                 name=f"{robot}: {text}",
                 time_ranges=window,
-                plot_legend=rrb.PlotLegend(visible=True),
+                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
             )
-            for group, text in SIGNAL_GROUPS
+            for group, text in SIGNAL_GROUPS[1:]
         ]
-        tabs.append(rrb.Vertical(*views, row_shares=[2, 1, 1], name=robot))
+        tabs.append(rrb.Vertical(*views, row_shares=[3, 2, 2, 2], name=robot))
     return rrb.Tabs(*tabs, name="Signals")
 
 
@@ -108,14 +140,14 @@ def _results() -> rrb.Container:
         rrb.Spatial2DView(
             origin="results/umbmark",
             contents=[f"+ results/umbmark/{phase}/**"],
-            name=f"UMBmark {phase} (mm): ● CW ■ CCW, large = centre of gravity",
+            name=f"UMBmark {title} (mm)",
         )
-        for phase in PHASES
+        for phase, title in zip(PHASES, ("before", "after"), strict=True)
     ]
-    linear = rrb.BarChartView(
+    linear = rrb.Spatial2DView(
         origin="results/linear",
-        name="Mean linear error per robot (mm): baseline left, calibrated right",
-        plot_legend=rrb.PlotLegend(visible=True),
+        contents=["+ results/linear/**", "- results/linear/table"],
+        name="Mean linear error (mm)",
     )
     docs = [
         rrb.TextDocumentView(origin=f"results/{name}", contents=f"results/{name}", name=title)
@@ -141,8 +173,19 @@ def _results() -> rrb.Container:
 #: 650 bytes of the file per run; the tracks and the pose marker set their own).
 FLOOR_DEFAULTS = [
     rr.LineStrips2D.from_fields(radii=-1.0, draw_order=20.0, show_labels=False),
-    rr.Points2D.from_fields(radii=-4.0, draw_order=25.0),
+    rr.Points2D.from_fields(radii=-4.0, draw_order=25.0, show_labels=False),
 ]
+#: Floor bounds ``(x_min, y_min, x_max, y_max)`` in mm (y up), as :func:`floor_bounds` pads.
+Extent = tuple[float, float, float, float]
+
+
+def floor_bounds(extent: Extent, margin: float = 0.08) -> rrb.VisualBounds2D:
+    """What the Floor view shows: ``extent`` (floor mm, y up) padded by ``margin`` of its
+    larger side. The view's space is y down (the floor's flip sits at ``tracks``, ``fleet``,
+    ``legend``), so its y range is the extent's negated."""
+    x0, y0, x1, y1 = extent
+    pad = margin * max(x1 - x0, y1 - y0)
+    return rrb.VisualBounds2D(x_range=(x0 - pad, x1 + pad), y_range=(-y1 - pad, -y0 + pad))
 
 
 def build_blueprint(
@@ -152,6 +195,7 @@ def build_blueprint(
     window_s: float = 20.0,
     active_tab: int = 0,
     collapse_side_panels: bool = False,
+    floor_extent: Extent | None = None,
 ) -> rrb.Blueprint:
     """The default blueprint: tabs Floor | Signals | Results.
 
@@ -166,12 +210,16 @@ def build_blueprint(
         0 Floor, 1 Signals, 2 Results.
     collapse_side_panels
         Collapse the blueprint, selection and time panels (for screenshots).
+    floor_extent
+        The tracks and the legend on the floor (:func:`~.entities.floor_extent`); the Floor
+        view opens on it (:func:`floor_bounds`) instead of the viewer's guess.
     """
     floor = rrb.Spatial2DView(
         origin="/",
-        contents=["+ tracks/**", "+ fleet/**"],
+        contents=["+ tracks/**", "+ fleet/**", "+ legend/**"],
         name="Floor",
         defaults=FLOOR_DEFAULTS,
+        visual_bounds=None if floor_extent is None else floor_bounds(floor_extent),
     )
     signals = _signals(list(robots)[:max_signal_robots], window_s)
     state = "collapsed" if collapse_side_panels else None

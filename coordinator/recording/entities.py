@@ -21,7 +21,10 @@ import rerun as rr
 from numpy.typing import ArrayLike
 
 from odocal.coordinator.recording.blueprint import (
+    TICK_FALL,
+    TICK_RISE,
     Entities,
+    Extent,
     robot_colour,
     robot_path,
     signals_path,
@@ -50,17 +53,29 @@ def robot_entities(robot: str, index: int) -> Entities:
         (
             f"{robot_path(robot)}/pose",
             [
-                rr.Points2D.from_fields(class_ids=[index], radii=[-5.0], draw_order=[30.0]),
-                rr.Arrows2D.from_fields(class_ids=[index], radii=[-1.5], draw_order=30.0),
+                rr.Points2D.from_fields(
+                    class_ids=[index], radii=[-5.0], draw_order=[30.0], show_labels=False
+                ),
+                rr.Arrows2D.from_fields(
+                    class_ids=[index], radii=[-1.5], draw_order=30.0, show_labels=False
+                ),
             ],
         ),
-        (f"{sens}/threshold", [rr.SeriesLines(colors=[(200, 200, 200)], names=["threshold"])]),
+        (
+            f"{sens}/threshold",
+            [
+                rr.SeriesLines(
+                    colors=[(90, 90, 90), (170, 170, 170)],
+                    names=[f"tick at ≥ {TICK_RISE:.0f}", f"re-armed at ≤ {TICK_FALL:.0f}"],
+                )
+            ],
+        ),
         (
             f"{sens}/edges",
             [
                 rr.SeriesPoints(
                     colors=[TICK_COLOUR],
-                    names=["rising edge"],
+                    names=["tick (rising edge used)"],
                     markers=["diamond"],
                     marker_sizes=[8.0],
                 )
@@ -141,6 +156,56 @@ def track_entities(name: str, track: Any, placement: ArrayLike) -> Entities:
     )
     out.append((f"{path}/label", [label]))
     return out
+
+
+def floor_extent(named: Mapping[str, Any], layout: Mapping[str, ArrayLike]) -> Extent:
+    """``(x_min, y_min, x_max, y_max)`` (floor mm, y up) of the tracks at their placements,
+    with their labels (25 mm above each track's box)."""
+    corners = []
+    for name, track in named.items():
+        x, y, psi = np.asarray(layout[name], float)
+        b0, b1, b2, b3 = track.bbox()
+        box = np.array([[b0, b1], [b2, b1], [b2, b3 + 60.0], [b0, b3 + 60.0]])
+        c, s = math.cos(psi), math.sin(psi)
+        corners.append(box @ np.array([[c, s], [-s, c]]) + [x, y])
+    if not corners:
+        return (-500.0, -500.0, 500.0, 500.0)
+    pts = np.vstack(corners)
+    return (*pts.min(axis=0).tolist(), *pts.max(axis=0).tolist())
+
+
+LEGEND_STEP_MM = 170.0  # between two robots of the legend (a label of 8 characters fits)
+
+
+def legend_entities(robots: Mapping[str, int], extent: Extent) -> tuple[Entities, Extent]:
+    """The Floor view's legend, in rows above ``extent``: each robot's colour (a dot labelled
+    with its id, the annotation context's class), then what the lines and dots mean. Returns
+    the entities (static, under ``legend``) and the extent grown to hold them."""
+    x0, y0, x1, y1 = extent
+    per_row = max(1, int((x1 - x0) // LEGEND_STEP_MM))
+    ids = sorted(robots, key=robots.get)
+    rows = max(1, math.ceil(len(ids) / per_row))
+    top = y1 + 90.0 + 70.0 * rows
+    pos = [
+        [x0 + (i % per_row) * LEGEND_STEP_MM, top - 70.0 * (i // per_row)] for i in range(len(ids))
+    ]
+    out: Entities = [("legend", [rr.Transform3D(scale=[1.0, -1.0, 1.0])])]
+    if ids:
+        dots = rr.Points2D(pos, class_ids=[robots[r] for r in ids], radii=[-6.0], show_labels=True)
+        out.append(("legend/robots", [dots]))
+    ky = top - 70.0 * rows
+    keys = [("odometry", (60, 60, 60)), ("truth (paler)", (190, 190, 190))]
+    for k, (text, colour) in enumerate(keys):
+        kx = x0 + 2.0 * LEGEND_STEP_MM * k
+        line = rr.LineStrips2D([[[kx, ky], [kx + 100.0, ky]]], colors=[colour], radii=[-1.5])
+        mark = rr.Points2D([[kx + 50.0, ky]], radii=[0.0], labels=[text], show_labels=True)
+        out.append((f"legend/key{k}", [line, mark]))
+    tick = rr.Points2D(
+        [[x0 + 4.0 * LEGEND_STEP_MM + 50.0, ky]], class_ids=[TICK_CLASS], radii=[-4.0],
+        labels=["tick crossing"], show_labels=True,
+    )  # fmt: skip
+    out.append(("legend/tick", [tick]))
+    return out, (x0, y0, max(x1, x0 + 6.0 * LEGEND_STEP_MM), top + 40.0)
 
 
 def from_telemetry(

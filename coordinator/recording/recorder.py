@@ -36,7 +36,9 @@ from odocal.coordinator.recording.blueprint import RUN_TIMELINE, TIMELINE, build
 from odocal.coordinator.recording.decimate import DEFAULT, FULL_RATE, Decimation
 from odocal.coordinator.recording.entities import (
     annotation_context,
+    floor_extent,
     layout_tracks,
+    legend_entities,
     name_tracks,
     robot_entities,
     track_entities,
@@ -112,6 +114,10 @@ class FleetRecorder:
         self._robots: dict[str, int] = {}
         self._declared = [str(r) for r in robots]
         self._placements: dict[str, np.ndarray] = {}
+        self._tracks: dict[str, Any] = {}
+        self._tracks_extent: tuple[float, float, float, float] | None = None
+        self._floor_extent: tuple[float, float, float, float] | None = None
+        self._blueprint_sent = False
         self._lock = threading.Lock()
         self._run_counter = 0
         self._server: subprocess.Popen | None = None
@@ -130,7 +136,7 @@ class FleetRecorder:
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
         try:
-            opened = open_sinks(rec, sink, self._blueprint())
+            opened = open_sinks(rec, sink, None)  # the blueprint: once the floor is known
         except BaseException:
             self._restore_strict()
             raise
@@ -165,7 +171,11 @@ class FleetRecorder:
         return self.sink.path if self.enabled else None
 
     def _blueprint(self):
-        return build_blueprint(self._signal_robots(), max_signal_robots=self._max_signal_robots)
+        return build_blueprint(
+            self._signal_robots(),
+            max_signal_robots=self._max_signal_robots,
+            floor_extent=self._floor_extent,
+        )
 
     def _signal_robots(self) -> list[str]:
         return (self._declared or list(self._robots))[: self._max_signal_robots]
@@ -227,13 +237,30 @@ class FleetRecorder:
             for r in self._declared:
                 self._robot_locked(r)
             self._log_context()
-            self._rec.send_blueprint(self._blueprint(), make_active=True, make_default=True)
+            self._send_blueprint()
 
     def _log_context(self) -> None:
+        """The robots' colours and the Floor legend; the blueprint again if the legend grew
+        (the Floor view opens on the tracks and the legend)."""
         if self._context_dirty and self._rec is not None:
             self._context_dirty = False
             for path, archetypes in annotation_context(self._robots):
                 self._log_static(path, *archetypes)
+            if self._tracks_extent is None:
+                return
+            legend, extent = legend_entities(self._robots, self._tracks_extent)
+            for path, archetypes in legend:
+                self._log_static(path, *archetypes)
+            if extent != self._floor_extent:
+                self._floor_extent = extent
+                if self._blueprint_sent:
+                    self._send_blueprint()
+
+    def _send_blueprint(self) -> None:
+        """The default blueprint, made active (first sent by :meth:`log_tracks` or the first
+        :meth:`flush`, so that the Floor view opens on the tracks; again when it changes)."""
+        self._blueprint_sent = True
+        self._rec.send_blueprint(self._blueprint(), make_active=True, make_default=True)  # type: ignore[union-attr]
 
     def _robot(self, robot: str) -> int:
         with self._lock:
@@ -248,8 +275,8 @@ class FleetRecorder:
         self._context_dirty = True
         if self._batch_samples == 0:  # live: colours and labels at once
             self._log_context()
-        if robot in self._signal_robots() and robot not in self._declared:
-            self._rec.send_blueprint(self._blueprint(), make_active=True, make_default=True)  # type: ignore[union-attr]
+        if self._blueprint_sent and robot in self._signal_robots() and robot not in self._declared:
+            self._send_blueprint()
         return idx
 
     # ------------------------------------------------------------------------------ data
@@ -285,6 +312,12 @@ class FleetRecorder:
                 self._log_static(path, *archetypes)
         with self._lock:
             self._placements.update(layout)
+            self._tracks.update(named)
+            self._tracks_extent = floor_extent(self._tracks, self._placements)
+            self._context_dirty = True
+            self._log_context()
+            if not self._blueprint_sent:
+                self._send_blueprint()
         return layout
 
     def log_run(
@@ -300,6 +333,7 @@ class FleetRecorder:
         truth_xyth: ArrayLike | None = None,
         sensors: ArrayLike | None = None,
         threshold: float | None = None,
+        rearm: float | None = None,
         edge_times: ArrayLike | None = None,
         ticks_xy: ArrayLike | None = None,
         wheel_speeds: ArrayLike | None = None,
@@ -319,8 +353,9 @@ class FleetRecorder:
         truth_xyth
             (m, 3) true poses (simulation), any m; drawn as a strip.
         sensors
-            (n, 5) calibrated line-sensor readings DN1..DN5 (0..1000); ``threshold`` the
-            detection threshold; ``edge_times`` (e,) times of the rising edges used.
+            (n, 5) calibrated line-sensor readings DN1..DN5 (0..1000); ``threshold``,
+            ``rearm`` the tick rule's levels on DN1, DN5 (:data:`~.blueprint.TICK_RISE`);
+            ``edge_times`` (e,) times of the rising edges used.
         ticks_xy
             (k, 2) where ticks were detected, track frame; default: the odometry position at
             each of ``edge_times``.
@@ -338,29 +373,20 @@ class FleetRecorder:
         run_seq, place = self._next_run(run_id, track or f"{procedure}/0")
         if world_from_track is not None:
             place = np.asarray(world_from_track, float)
+        info = {
+            "phase": phase,
+            "procedure": procedure,
+            "direction": direction or "",
+            "status": status,
+        }
+        # fmt: off
         payload = run_entities(
-            robot,
-            idx,
-            run_id,
-            run_seq,
-            info={
-                "phase": phase,
-                "procedure": procedure,
-                "direction": direction or "",
-                "status": status,
-            },
-            t_s=t_s,
-            odom_xyth=odom_xyth,
-            truth_xyth=truth_xyth,
-            sensors=sensors,
-            threshold=threshold,
-            edge_times=edge_times,
-            ticks_xy=ticks_xy,
-            wheel_speeds=wheel_speeds,
-            counts=counts,
-            placement=np.zeros(3) if place is None else place,
-            decimation=self.decimation,
+            robot, idx, run_id, run_seq, info=info, t_s=t_s, odom_xyth=odom_xyth,
+            truth_xyth=truth_xyth, sensors=sensors, threshold=threshold, rearm=rearm,
+            edge_times=edge_times, ticks_xy=ticks_xy, wheel_speeds=wheel_speeds, counts=counts,
+            placement=np.zeros(3) if place is None else place, decimation=self.decimation,
         )
+        # fmt: on
         if payload is None:
             return
         self._log_at_end(payload, run_seq)
@@ -407,6 +433,8 @@ class FleetRecorder:
         with self._lock:
             pending, self._pending, self._pending_n = self._pending, {}, {}
             self._log_context()
+            if not self._blueprint_sent:
+                self._send_blueprint()
         for robot, runs in pending.items():
             self._send_series(robot, runs)
         self._rec.flush()

@@ -26,6 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from odocal.coordinator.recording.blueprint import TICK_FALL, TICK_RISE
 from odocal.coordinator.recording.recorder import FleetRecorder, recorder_from_args
 from odocal.coordinator.recording.run_data import RunData, RunDataError, unpack
 from odocal.schemas import bus
@@ -73,7 +74,8 @@ def log_run_data(
         odom_xyth=odom,
         truth_xyth=data.truth_xyth if len(data.truth_xyth) else None,
         sensors=data.sensors,
-        threshold=500.0,
+        threshold=TICK_RISE,
+        rearm=TICK_FALL,
         edge_times=edge_times,
         wheel_speeds=speeds,
         counts=counts,

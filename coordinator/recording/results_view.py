@@ -2,7 +2,9 @@
 
 ``results/umbmark/<phase>/<robot>/<dir>`` UMBmark end errors (circles CW, squares CCW) with
 ``.../cg`` their centre of gravity (the seed's Fig. 5); ``results/linear/<phase>`` the mean
-linear error per robot as bars, ``results/linear/table`` the numbers (Fig. 6);
+linear error per robot as bars (``Boxes2D`` on a 2D view, y up, mm: Rerun's bar chart can only
+number its bars, so the robot ids under the bars, ``results/linear/robots``, a labelled grid
+and a legend are drawn beside them), ``results/linear/table`` the numbers (Fig. 6);
 ``results/dimensions`` the measured R_l, R_r, L with se and 95 % CI per estimator, applied and
 truth (Fig. 4); ``results/statistics``, ``results/outliers``, ``results/summary`` Markdown.
 All static. Pure: returns ``(entity path, [archetypes])``.
@@ -10,6 +12,7 @@ All static. Pure: returns ``(entity path, [archetypes])``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -97,32 +100,70 @@ def _umbmark_entities(robots: Mapping[str, Any], index: Mapping[str, int]) -> En
     return out
 
 
+def _nice_step(span: float) -> float:
+    """A grid step of 1, 2 or 5 × 10^k giving about four lines over ``span``."""
+    raw = max(span, 1e-9) / 4.0
+    mag = 10.0 ** math.floor(math.log10(raw))
+    return next(k * mag for k in (1.0, 2.0, 5.0, 10.0) if k * mag >= raw)
+
+
+def _text(path: str, xy: Sequence[Sequence[float]], labels: Sequence[str]) -> tuple:
+    """Labels on zero-size points (a box's own label is misplaced under the y flip)."""
+    pts = rr.Points2D(xy, radii=[0.0], labels=list(labels), show_labels=True, colors=[(90, 90, 90)])
+    return (path, [pts])
+
+
+def _bar_chart(ids: Sequence[str], means: Mapping[str, np.ndarray]) -> Entities:
+    """Mean linear error per robot as bars on a 2D view (y up, mm): before left, after right
+    of each robot's slot, robot ids under the slots, a labelled grid and a legend."""
+    vals = np.concatenate([v for v in means.values()] + [np.zeros(1)])
+    lo, hi = float(min(vals.min(), 0.0)), float(max(vals.max(), 0.0))
+    height = max(hi - lo, 1e-3)
+    slot = 1.4 * height / max(len(ids), 3)
+    half_w = 0.18 * slot
+    out: Entities = [("results/linear", [rr.Transform3D(scale=[1.0, -1.0, 1.0])])]
+    x = slot * np.arange(len(ids))
+    for k, (ph, v) in enumerate(means.items()):
+        cx = x + (2 * k - 1) * 1.05 * half_w
+        strips = [[[c, 0.0], [c, e]] for c, e in zip(cx, v, strict=True)]  # filled: wide lines
+        bars = rr.LineStrips2D(strips, radii=[half_w], colors=[PHASE_COLOURS[ph]])
+        out.append((f"results/linear/{ph}", [bars]))
+        if len(ids) <= 12:
+            at = np.c_[cx, v + np.sign(v + 1e-12) * 0.06 * height]
+            out.append(_text(f"results/linear/{ph}/values", at, [f"{e:.1f}" for e in v]))
+    left, right = -slot / 2.0, slot * (len(ids) - 0.5)
+    step = _nice_step(height)
+    grid = np.arange(math.ceil(lo / step), math.floor(hi / step) + 1) * step
+    lines = [[[left, g], [right, g]] for g in grid]
+    width = [-1.0 if g == 0 else -0.3 for g in grid]
+    out.append(("results/linear/grid", [rr.LineStrips2D(lines, radii=width, colors=[(150,) * 3])]))
+    out.append(_text("results/linear/grid/labels", [[left - 0.45 * slot, g] for g in grid],
+                     [f"{g:g} mm" for g in grid]))  # fmt: skip
+    if len(ids) <= 30:
+        below = lo - 0.12 * height
+        out.append(_text("results/linear/robots", np.c_[x, np.full(len(ids), below)], ids))
+    top = hi + 0.22 * height
+    for k, (ph, text) in enumerate((("baseline", "before"), ("calibrated", "after"))):
+        kx = left + 0.9 * slot * k
+        box = rr.LineStrips2D([[[kx - half_w, top], [kx + half_w, top]]],
+                              radii=[0.03 * height], colors=[PHASE_COLOURS[ph]])  # fmt: skip
+        out.append((f"results/linear/legend/{ph}", [box]))
+        out.append(_text(f"results/linear/legend/{ph}/text", [[kx + 0.4 * slot, top]], [text]))
+    return out
+
+
 def _linear_entities(robots: Mapping[str, Any]) -> Entities:
-    out: Entities = []
     ids = sorted(robots)
     errs = {
         ph: [list(_phase(robots[r], ph).get("linear_error_mm") or []) for r in ids] for ph in PHASES
     }
-    for k, ph in enumerate(PHASES):
-        if not any(errs[ph]):
-            continue
-        means = np.array([np.mean(e) if e else 0.0 for e in errs[ph]])
-        out.append(
-            (
-                f"results/linear/{ph}",
-                [
-                    rr.BarChart(
-                        means,
-                        abscissa=np.arange(len(ids)) + (k - 0.5) * 0.4,
-                        widths=np.full(len(ids), 0.4),
-                        color=PHASE_COLOURS[ph],
-                    )
-                ],
-            )
-        )
+    means = {
+        ph: np.array([np.mean(e) if e else 0.0 for e in errs[ph]]) for ph in PHASES if any(errs[ph])
+    }
+    out = _bar_chart(ids, means) if means and ids else []
     rows = []
     for i, rid in enumerate(ids):
-        cells: list[Any] = [i, rid]
+        cells: list[Any] = [rid]
         for ph in PHASES:
             e = errs[ph][i]
             cells += [
@@ -132,7 +173,6 @@ def _linear_entities(robots: Mapping[str, Any]) -> Entities:
             ]
         rows.append(cells)
     head = [
-        "bar",
         "robot",
         "mean before",
         "mean \\|e\\| before",

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike
 
 from odocal.coordinator.recording.blueprint import (
     RUN_TIMELINE,
+    TICK_RISE,
     TIMELINE,
     Entities,
     robot_colour,
@@ -79,6 +80,7 @@ class RunSamples:
     series: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     threshold: float | None = None
     edges: np.ndarray | None = None
+    rearm: float | None = None
 
 
 @dataclass
@@ -123,14 +125,16 @@ def _samples(
     threshold: float | None,
     edges: np.ndarray | None,
     dec: Decimation,
+    rearm: float | None = None,
 ) -> RunSamples:
     """What the run's series keep (:mod:`.decimate`)."""
-    out = RunSamples(run_seq, len(t), (float(t[0]), float(t[-1])), t, pose, {}, threshold, edges)
+    span = (float(t[0]), float(t[-1]))
+    out = RunSamples(run_seq, len(t), span, t, pose, {}, threshold, edges, rearm)
     k = series_rows(t, dec.pose_every)
     out.pose_t, out.pose = t[k], pose[k]
     sens = arrays.get("sensors")
     if sens is not None:
-        level = 500.0 if threshold is None else threshold
+        level = TICK_RISE if threshold is None else threshold
         hot = (sens[:, 0] >= level) | (sens[:, 4] >= level)
         k = series_rows(t, dec.sensor_stride, events_s=edges, window_s=dec.edge_window_s, hot=hot)
         out.series["sensors"] = (t[k], sens[k])
@@ -155,6 +159,7 @@ def run_entities(
     truth_xyth: ArrayLike | None = None,
     sensors: ArrayLike | None = None,
     threshold: float | None = None,
+    rearm: float | None = None,
     edge_times: ArrayLike | None = None,
     ticks_xy: ArrayLike | None = None,
     wheel_speeds: ArrayLike | None = None,
@@ -176,7 +181,7 @@ def run_entities(
     label = " ".join([f"{robot} run {run_id}", *(str(v) for v in info.values() if v), f"n={n}"])
     pose = _to_floor(odom, placement)
     arrays = {"sensors": sens, "wheel_speed": speeds, "counts": cnt}
-    samples = _samples(t, run_seq, pose, arrays, threshold, edges, decimation)
+    samples = _samples(t, run_seq, pose, arrays, threshold, edges, decimation, rearm)
     strips, colours, labels = [], [], []
     if truth is not None and len(truth):  # first: the odometry is drawn over it
         strips.append(_to_floor(truth, placement)[:, :2])
@@ -243,7 +248,11 @@ def series_columns(robot: str, runs: Sequence[RunSamples]) -> Columns:
             out.append((signals_path(robot, group), [rr.TimeColumn(TIMELINE, duration=tt)],
                         _scalars(vv)))  # fmt: skip
     sp = signals_path(robot, "sensors")
-    levels = [(np.array(r.span), [[r.threshold]] * 2) for r in runs if r.threshold is not None]
+    levels = [
+        (np.array(r.span), [[r.threshold, np.nan if r.rearm is None else r.rearm]] * 2)
+        for r in runs
+        if r.threshold is not None
+    ]
     if levels:
         tt, vv = _gapped(levels)
         out.append((f"{sp}/threshold", [rr.TimeColumn(TIMELINE, duration=tt)], _scalars(vv)))
