@@ -111,28 +111,49 @@ def _sensor_view(robot: str, which: str, window: rrb.VisibleTimeRange) -> rrb.Ti
     )
 
 
-def _signals(robots: Sequence[str], window_s: float) -> rrb.Container | rrb.View:
-    window = rrb.VisibleTimeRange(
-        TIMELINE,
-        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
-        end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.5),
-    )
+def _window(window_s: float, at_s: float | None) -> rrb.VisibleTimeRange:
+    """The Signals views' time range: the ``window_s`` before the time cursor, or (``at_s``)
+    the ``window_s`` centred on that time."""
+    if at_s is None:
+        start = rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s)
+        end = rrb.TimeRangeBoundary.cursor_relative(seconds=0.5)
+    else:
+        start = rrb.TimeRangeBoundary.absolute(seconds=at_s - window_s / 2)
+        end = rrb.TimeRangeBoundary.absolute(seconds=at_s + window_s / 2)
+    return rrb.VisibleTimeRange(TIMELINE, start=start, end=end)
+
+
+def _signals(
+    robots: Sequence[str], window: rrb.VisibleTimeRange, speed_mm_s: float
+) -> rrb.Container | rrb.View:
     if not robots:
         return rrb.TimeSeriesView(origin="fleet", name="Signals (all robots)", time_ranges=window)
     tabs = []
     for robot in robots:
-        views = [_sensor_view(robot, "tick", window), _sensor_view(robot, "line", window)]
-        views += [
+        legend = rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True)
+        wheels, counts = (
             rrb.TimeSeriesView(
                 origin=signals_path(robot, group),
                 name=f"{robot}: {text}",
                 time_ranges=window,
-                plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
+                plot_legend=legend,
+                axis_y=axis,
             )
-            for group, text in SIGNAL_GROUPS[1:]
-        ]
-        tabs.append(rrb.Vertical(*views, row_shares=[3, 2, 2, 2], name=robot))
+            for (group, text), axis in zip(
+                SIGNAL_GROUPS[1:],
+                (rrb.ScalarAxis(range=(-speed_mm_s, speed_mm_s), zoom_lock=False), None),
+                strict=True,
+            )
+        )
+        views = [_sensor_view(robot, "tick", window), _sensor_view(robot, "line", window)]
+        lower = rrb.Horizontal(wheels, counts, column_shares=[1, 1])
+        tabs.append(rrb.Vertical(*views, lower, row_shares=[3, 2, 2], name=robot))
     return rrb.Tabs(*tabs, name="Signals")
+
+
+#: The linear-error chart's frame (``results_view.CHART_W`` × ``CHART_H``, y up) with its
+#: labels, in the view's y-down space.
+LINEAR_BOUNDS = rrb.VisualBounds2D(x_range=(-24.0, 106.0), y_range=(-84.0, 16.0))
 
 
 def _results() -> rrb.Container:
@@ -145,9 +166,10 @@ def _results() -> rrb.Container:
         for phase, title in zip(PHASES, ("before", "after"), strict=True)
     ]
     linear = rrb.Spatial2DView(
-        origin="results/linear",
+        origin="results",  # not results/linear: its y flip would be the view's own space
         contents=["+ results/linear/**", "- results/linear/table"],
         name="Mean linear error (mm)",
+        visual_bounds=LINEAR_BOUNDS,
     )
     docs = [
         rrb.TextDocumentView(origin=f"results/{name}", contents=f"results/{name}", name=title)
@@ -196,6 +218,8 @@ def build_blueprint(
     active_tab: int = 0,
     collapse_side_panels: bool = False,
     floor_extent: Extent | None = None,
+    signals_at_s: float | None = None,
+    wheel_speed_mm_s: float = 100.0,
 ) -> rrb.Blueprint:
     """The default blueprint: tabs Floor | Signals | Results.
 
@@ -213,6 +237,11 @@ def build_blueprint(
     floor_extent
         The tracks and the legend on the floor (:func:`~.entities.floor_extent`); the Floor
         view opens on it (:func:`floor_bounds`) instead of the viewer's guess.
+    signals_at_s
+        Show the Signals ``window_s`` centred on this time (``sim_time``, s) instead of
+        following the time cursor (screenshots: a stretch with ticks).
+    wheel_speed_mm_s
+        The wheel-speed axis spans ± this (a fixed range, so that it is labelled).
     """
     floor = rrb.Spatial2DView(
         origin="/",
@@ -221,7 +250,8 @@ def build_blueprint(
         defaults=FLOOR_DEFAULTS,
         visual_bounds=None if floor_extent is None else floor_bounds(floor_extent),
     )
-    signals = _signals(list(robots)[:max_signal_robots], window_s)
+    window = _window(window_s, signals_at_s)
+    signals = _signals(list(robots)[:max_signal_robots], window, wheel_speed_mm_s)
     state = "collapsed" if collapse_side_panels else None
     panels = [rrb.TimePanel(timeline=TIMELINE, state=state)]
     if collapse_side_panels:

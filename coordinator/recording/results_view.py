@@ -113,42 +113,60 @@ def _text(path: str, xy: Sequence[Sequence[float]], labels: Sequence[str]) -> tu
     return (path, [pts])
 
 
+#: The bar chart's frame (chart units, y up): bars span y 0..CHART_H, slots x 0..CHART_W;
+#: the blueprint's bounds (:data:`~.blueprint.LINEAR_BOUNDS`) hold it with its labels.
+CHART_W, CHART_H = 100.0, 60.0
+
+
 def _bar_chart(ids: Sequence[str], means: Mapping[str, np.ndarray]) -> Entities:
-    """Mean linear error per robot as bars on a 2D view (y up, mm): before left, after right
-    of each robot's slot, robot ids under the slots, a labelled grid and a legend."""
+    """Mean linear error per robot as bars on a 2D view (y up): before left, after right of
+    each robot's slot, robot ids under the slots, a grid labelled in mm and a legend. Values
+    are scaled into a fixed frame (:data:`CHART_W` × :data:`CHART_H`) so the view's bounds
+    are known in advance."""
     vals = np.concatenate([v for v in means.values()] + [np.zeros(1)])
-    lo, hi = float(min(vals.min(), 0.0)), float(max(vals.max(), 0.0))
-    height = max(hi - lo, 1e-3)
-    slot = 1.4 * height / max(len(ids), 3)
-    half_w = 0.18 * slot
+    step = _nice_step(float(vals.max() - vals.min()))
+    lo = step * math.floor(min(vals.min(), 0.0) / step)
+    hi = step * math.ceil(max(vals.max(), 0.0) / step)
+    k = CHART_H / max(hi - lo, 1e-9)
+
+    def y(v):
+        return (np.asarray(v, float) - lo) * k
+
+    slot = CHART_W / len(ids)
+    half_w = min(0.18 * slot, 6.0)
+    x = slot * (np.arange(len(ids)) + 0.5)
     out: Entities = [("results/linear", [rr.Transform3D(scale=[1.0, -1.0, 1.0])])]
-    x = slot * np.arange(len(ids))
-    for k, (ph, v) in enumerate(means.items()):
-        cx = x + (2 * k - 1) * 1.05 * half_w
-        strips = [[[c, 0.0], [c, e]] for c, e in zip(cx, v, strict=True)]  # filled: wide lines
-        bars = rr.LineStrips2D(strips, radii=[half_w], colors=[PHASE_COLOURS[ph]])
-        out.append((f"results/linear/{ph}", [bars]))
+    for j, (ph, v) in enumerate(means.items()):
+        cx, colour = x + (2 * j - 1) * 1.1 * half_w, PHASE_COLOURS[ph]
+        half = np.c_[np.full(len(v), half_w), np.abs(v) * k / 2.0 + 1e-6]
+        box = rr.Boxes2D(
+            centers=np.c_[cx, y(v / 2.0)], half_sizes=half, colors=[colour], radii=[-1.5]
+        )
+        inner = 0.6 * half_w  # a fill: wide lines (round ends) inside the outline
+        tall = np.abs(v) * k > 2.0 * inner
+        fill = [[[c, y(0.0) + np.sign(e) * inner], [c, y(e) - np.sign(e) * inner]]
+                for c, e in zip(cx[tall], v[tall], strict=True)]  # fmt: skip
+        arch: list[Any] = [box]
+        if fill:
+            arch.append(rr.LineStrips2D(fill, radii=[inner], colors=[colour]))
+        out.append((f"results/linear/{ph}", arch))
         if len(ids) <= 12:
-            at = np.c_[cx, v + np.sign(v + 1e-12) * 0.06 * height]
+            at = np.c_[cx, y(v) + np.where(v < 0, -4.0, 4.0)]
             out.append(_text(f"results/linear/{ph}/values", at, [f"{e:.1f}" for e in v]))
-    left, right = -slot / 2.0, slot * (len(ids) - 0.5)
-    step = _nice_step(height)
-    grid = np.arange(math.ceil(lo / step), math.floor(hi / step) + 1) * step
-    lines = [[[left, g], [right, g]] for g in grid]
+    grid = np.arange(round(lo / step), round(hi / step) + 1) * step
+    lines = [[[0.0, y(g)], [CHART_W, y(g)]] for g in grid]
     width = [-1.0 if g == 0 else -0.3 for g in grid]
     out.append(("results/linear/grid", [rr.LineStrips2D(lines, radii=width, colors=[(150,) * 3])]))
-    out.append(_text("results/linear/grid/labels", [[left - 0.45 * slot, g] for g in grid],
+    out.append(_text("results/linear/grid/labels", [[-12.0, y(g)] for g in grid],
                      [f"{g:g} mm" for g in grid]))  # fmt: skip
     if len(ids) <= 30:
-        below = lo - 0.12 * height
-        out.append(_text("results/linear/robots", np.c_[x, np.full(len(ids), below)], ids))
-    top = hi + 0.22 * height
-    for k, (ph, text) in enumerate((("baseline", "before"), ("calibrated", "after"))):
-        kx = left + 0.9 * slot * k
-        box = rr.LineStrips2D([[[kx - half_w, top], [kx + half_w, top]]],
-                              radii=[0.03 * height], colors=[PHASE_COLOURS[ph]])  # fmt: skip
+        out.append(_text("results/linear/robots", np.c_[x, np.full(len(ids), -9.0)], ids))
+    for j, (ph, text) in enumerate((("baseline", "before"), ("calibrated", "after"))):
+        kx = 30.0 * j
+        box = rr.LineStrips2D([[[kx, CHART_H + 12.0], [kx + 6.0, CHART_H + 12.0]]],
+                              radii=[1.5], colors=[PHASE_COLOURS[ph]])  # fmt: skip
         out.append((f"results/linear/legend/{ph}", [box]))
-        out.append(_text(f"results/linear/legend/{ph}/text", [[kx + 0.4 * slot, top]], [text]))
+        out.append(_text(f"results/linear/legend/{ph}/text", [[kx + 15.0, CHART_H + 12.0]], [text]))
     return out
 
 

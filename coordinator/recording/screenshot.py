@@ -3,7 +3,8 @@
 ``python -m odocal.coordinator.recording.screenshot DIR/fleet.rrd --out shot.png --tab all``
 
 1. Writes a blueprint (``.rbl``) with the requested tab active (Floor, Signals, Results), the
-   side panels collapsed and the Floor view on the recording's tracks and legend, and a copy
+   side panels collapsed, the Floor view on the recording's tracks and legend, the Signals on
+   the 20 s with most of the first robot's ticks (:func:`signals_focus`), and a copy
    of the recording's data without its own blueprints (which would otherwise race it).
 2. Serves the recording with the ``rerun`` binary, **bound to 127.0.0.1**:
    ``rerun --serve-web --bind 127.0.0.1 --port G --web-viewer-port W FILE.rrd TAB.rbl``.
@@ -125,6 +126,33 @@ def floor_extent_in(store) -> Extent | None:
     return (*a.min(axis=0).tolist(), *(a.max(axis=0) + [0.0, 40.0]).tolist())
 
 
+def _times(store, path: str) -> tuple[np.ndarray, list]:
+    """``sim_time`` (s) and the scalars of a series entity's temporal rows."""
+    t, v = [], []
+    for chunk in store.stream().filter(content=path).to_chunks():
+        rb = chunk.to_record_batch()
+        if not chunk.is_static and "sim_time" in rb.schema.names:
+            t.append(rb.column("sim_time").to_numpy().astype("timedelta64[ns]").astype(float))
+            v += rb.column("Scalars:scalars").to_pylist()
+    return (np.concatenate(t) / 1e9 if t else np.zeros(0)), v
+
+
+def signals_focus(store, robot: str, window_s: float = 20.0) -> tuple[float | None, float]:
+    """Where the Signals screenshot looks: the centre of the ``window_s`` holding most of
+    ``robot``'s ticks (``None``: no ticks), and a wheel-speed axis span (mm/s, a multiple of
+    50 above the largest speed)."""
+    edges = np.sort(_times(store, f"/fleet/{robot}/signals/sensors/edges")[0])
+    at = None
+    if len(edges):
+        n = np.searchsorted(edges, edges + 0.8 * window_s) - np.arange(len(edges))
+        i = int(np.argmax(n))
+        at = float((edges[i] + edges[i + n[i] - 1]) / 2.0)
+    _, speeds = _times(store, f"/fleet/{robot}/signals/wheel_speed")
+    flat = np.array([x for row in speeds if row for x in row], float)
+    top = float(np.nanmax(np.abs(flat))) if flat.size and np.isfinite(flat).any() else 80.0
+    return at, 50.0 * math.ceil(1.1 * top / 50.0)
+
+
 def _viewer_inventory(browser: DevTools, sid: str, tmp: Path) -> Counter[str] | None:
     data = browser.evaluate(sid, SAVE_JS)
     if not data:
@@ -204,11 +232,15 @@ def screenshot(
                 data, application_id=entry.application_id, recording_id=entry.recording_id
             )
             rbl = Path(tmp) / "tab.rbl"
+            robots = robots_in(store)
+            at, speed = signals_focus(store, robots[0]) if robots else (None, 100.0)
             bp = build_blueprint(
-                robots_in(store),
+                robots,
                 active_tab=TABS[tab],
                 collapse_side_panels=True,
                 floor_extent=floor_extent_in(store),
+                signals_at_s=at,
+                wheel_speed_mm_s=speed,
             )
             bp.save(APPLICATION_ID, rbl)
             extra.append(str(rbl))
