@@ -4,10 +4,12 @@ firmware's own tick rule on the Signals, robot ids on the Results (issue #19, it
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pytest
 import rerun as rr
 from test_campaign_view import RESULT, _tel
 from test_rerun_log import ROBOTS, _log_campaign
@@ -17,6 +19,7 @@ from odocal.coordinator.recording.blueprint import (
     TICK_FALL,
     TICK_RISE,
     TICK_SENSORS,
+    robot_colour,
 )
 from odocal.coordinator.recording.campaign_view import CampaignRerun
 from odocal.coordinator.recording.decimate import FULL_RATE
@@ -27,6 +30,7 @@ from odocal.coordinator.recording.screenshot import (
     inventory,
     missing_rows,
     robots_in,
+    screenshot,
     signals_focus,
 )
 from odocal.coordinator.recording.sinks import SinkSpec
@@ -197,3 +201,18 @@ def test_the_screenshot_knows_when_the_viewer_holds_the_data(tmp_path):
 
 def test_bus_example_has_ticks():
     assert RESULT.ticks and isinstance(RESULT, bus.RunResult)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium not installed")
+def test_the_screenshot_shows_the_data_once_loaded(tmp_path):
+    """Headless Chromium on a real recording: the PNG is taken once the viewer holds the data,
+    so every robot's colour is drawn on the Floor (an empty view has none of them)."""
+    from PIL import Image
+
+    path, _ = _campaign(tmp_path)
+    png = screenshot(path, tmp_path / "floor.png", tab="floor", size=(1000, 640))
+    pixels = np.asarray(Image.open(png).convert("RGB")).reshape(-1, 3).astype(int)
+    for i in range(len(ROBOTS)):
+        near = np.abs(pixels - robot_colour(i)).max(axis=1) <= 12
+        assert near.sum() > 50, f"robot {ROBOTS[i]}'s colour is not on the Floor"
