@@ -48,6 +48,15 @@ SIGNAL_GROUPS = (
     ("wheel_speed", "wheel speeds (mm/s)"),
     ("counts", "encoder counts"),
 )
+#: The firmware's tick rule (``firmware/odocal3pi/src/config.h``: ``TICK_RISE``,
+#: ``TICK_FALL``; ``simswarm.firmware.FirmwareConfig`` threshold 500, hysteresis 100): a tick
+#: is a rising edge of DN1 or DN5 (calibrated, 0..1000, every 10 ms control period) through
+#: ``TICK_RISE``; that sensor is re-armed once it reads at or below ``TICK_FALL``.
+TICK_RISE = 500.0
+TICK_FALL = 400.0
+#: Which of DN1..DN5 the tick rule watches, and which steer the line following.
+TICK_SENSORS = (True, False, False, False, True)
+LINE_SENSORS = (False, True, True, True, False)
 
 
 def robot_path(robot: str) -> str:
@@ -80,27 +89,71 @@ def robot_colour(index: int) -> tuple[int, int, int]:
     return (int(255 * rgb[0]), int(255 * rgb[1]), int(255 * rgb[2]))
 
 
-def _signals(robots: Sequence[str], window_s: float) -> rrb.Container | rrb.View:
-    window = rrb.VisibleTimeRange(
-        TIMELINE,
-        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
-        end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.5),
+def _sensor_view(robot: str, which: str, window: rrb.VisibleTimeRange) -> rrb.TimeSeriesView:
+    """One robot's line sensors: ``which`` = ``"tick"`` (DN1, DN5 with the firmware's tick
+    levels and the rising edges used) or ``"line"`` (DN2..DN4, the line following)."""
+    sens = signals_path(robot, "sensors")
+    tick = which == "tick"
+    visible = rr.SeriesLines.from_fields(visible_series=TICK_SENSORS if tick else LINE_SENSORS)
+    name = (
+        f"{robot}: tick sensors DN1, DN5 (tick at ≥ {TICK_RISE:.0f}, re-armed at ≤ {TICK_FALL:.0f})"
+        if tick
+        else f"{robot}: line sensors DN2, DN3, DN4 (line following)"
     )
+    return rrb.TimeSeriesView(
+        origin=sens,
+        contents=[f"+ {sens}", f"+ {sens}/threshold", f"+ {sens}/edges"] if tick else [sens],
+        name=name,
+        time_ranges=window,
+        overrides={sens: visible},
+        axis_y=rrb.ScalarAxis(range=(-20.0, 1020.0), zoom_lock=False),
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
+    )
+
+
+def _window(window_s: float, at_s: float | None) -> rrb.VisibleTimeRange:
+    """The Signals views' time range: the ``window_s`` before the time cursor, or (``at_s``)
+    the ``window_s`` centred on that time."""
+    if at_s is None:
+        start = rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s)
+        end = rrb.TimeRangeBoundary.cursor_relative(seconds=0.5)
+    else:
+        start = rrb.TimeRangeBoundary.absolute(seconds=at_s - window_s / 2)
+        end = rrb.TimeRangeBoundary.absolute(seconds=at_s + window_s / 2)
+    return rrb.VisibleTimeRange(TIMELINE, start=start, end=end)
+
+
+def _signals(
+    robots: Sequence[str], window: rrb.VisibleTimeRange, speed_mm_s: float
+) -> rrb.Container | rrb.View:
     if not robots:
         return rrb.TimeSeriesView(origin="fleet", name="Signals (all robots)", time_ranges=window)
     tabs = []
     for robot in robots:
-        views = [
+        legend = rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True)
+        wheels, counts = (
             rrb.TimeSeriesView(
                 origin=signals_path(robot, group),
                 name=f"{robot}: {text}",
                 time_ranges=window,
-                plot_legend=rrb.PlotLegend(visible=True),
+                plot_legend=legend,
+                axis_y=axis,
             )
-            for group, text in SIGNAL_GROUPS
-        ]
-        tabs.append(rrb.Vertical(*views, row_shares=[2, 1, 1], name=robot))
+            for (group, text), axis in zip(
+                SIGNAL_GROUPS[1:],
+                (rrb.ScalarAxis(range=(-speed_mm_s, speed_mm_s), zoom_lock=False), None),
+                strict=True,
+            )
+        )
+        views = [_sensor_view(robot, "tick", window), _sensor_view(robot, "line", window)]
+        lower = rrb.Horizontal(wheels, counts, column_shares=[1, 1])
+        tabs.append(rrb.Vertical(*views, lower, row_shares=[3, 2, 2], name=robot))
     return rrb.Tabs(*tabs, name="Signals")
+
+
+#: The linear-error chart's frame (``results_view.CHART_W`` × ``CHART_H``, y up) with its
+#: labels, in the view's y-down space.
+LINEAR_BOUNDS = rrb.VisualBounds2D(x_range=(-24.0, 106.0), y_range=(-84.0, 16.0))
 
 
 def _results() -> rrb.Container:
@@ -108,14 +161,15 @@ def _results() -> rrb.Container:
         rrb.Spatial2DView(
             origin="results/umbmark",
             contents=[f"+ results/umbmark/{phase}/**"],
-            name=f"UMBmark {phase} (mm): ● CW ■ CCW, large = centre of gravity",
+            name=f"UMBmark {title} (mm)",
         )
-        for phase in PHASES
+        for phase, title in zip(PHASES, ("before", "after"), strict=True)
     ]
-    linear = rrb.BarChartView(
-        origin="results/linear",
-        name="Mean linear error per robot (mm): baseline left, calibrated right",
-        plot_legend=rrb.PlotLegend(visible=True),
+    linear = rrb.Spatial2DView(
+        origin="results",  # not results/linear: its y flip would be the view's own space
+        contents=["+ results/linear/**", "- results/linear/table"],
+        name="Mean linear error (mm)",
+        visual_bounds=LINEAR_BOUNDS,
     )
     docs = [
         rrb.TextDocumentView(origin=f"results/{name}", contents=f"results/{name}", name=title)
@@ -141,8 +195,19 @@ def _results() -> rrb.Container:
 #: 650 bytes of the file per run; the tracks and the pose marker set their own).
 FLOOR_DEFAULTS = [
     rr.LineStrips2D.from_fields(radii=-1.0, draw_order=20.0, show_labels=False),
-    rr.Points2D.from_fields(radii=-4.0, draw_order=25.0),
+    rr.Points2D.from_fields(radii=-4.0, draw_order=25.0, show_labels=False),
 ]
+#: Floor bounds ``(x_min, y_min, x_max, y_max)`` in mm (y up), as :func:`floor_bounds` pads.
+Extent = tuple[float, float, float, float]
+
+
+def floor_bounds(extent: Extent, margin: float = 0.08) -> rrb.VisualBounds2D:
+    """What the Floor view shows: ``extent`` (floor mm, y up) padded by ``margin`` of its
+    larger side. The view's space is y down (the floor's flip sits at ``tracks``, ``fleet``,
+    ``legend``), so its y range is the extent's negated."""
+    x0, y0, x1, y1 = extent
+    pad = margin * max(x1 - x0, y1 - y0)
+    return rrb.VisualBounds2D(x_range=(x0 - pad, x1 + pad), y_range=(-y1 - pad, -y0 + pad))
 
 
 def build_blueprint(
@@ -152,6 +217,9 @@ def build_blueprint(
     window_s: float = 20.0,
     active_tab: int = 0,
     collapse_side_panels: bool = False,
+    floor_extent: Extent | None = None,
+    signals_at_s: float | None = None,
+    wheel_speed_mm_s: float = 100.0,
 ) -> rrb.Blueprint:
     """The default blueprint: tabs Floor | Signals | Results.
 
@@ -166,14 +234,24 @@ def build_blueprint(
         0 Floor, 1 Signals, 2 Results.
     collapse_side_panels
         Collapse the blueprint, selection and time panels (for screenshots).
+    floor_extent
+        The tracks and the legend on the floor (:func:`~.entities.floor_extent`); the Floor
+        view opens on it (:func:`floor_bounds`) instead of the viewer's guess.
+    signals_at_s
+        Show the Signals ``window_s`` centred on this time (``sim_time``, s) instead of
+        following the time cursor (screenshots: a stretch with ticks).
+    wheel_speed_mm_s
+        The wheel-speed axis spans ± this (a fixed range, so that it is labelled).
     """
     floor = rrb.Spatial2DView(
         origin="/",
-        contents=["+ tracks/**", "+ fleet/**"],
+        contents=["+ tracks/**", "+ fleet/**", "+ legend/**"],
         name="Floor",
         defaults=FLOOR_DEFAULTS,
+        visual_bounds=None if floor_extent is None else floor_bounds(floor_extent),
     )
-    signals = _signals(list(robots)[:max_signal_robots], window_s)
+    window = _window(window_s, signals_at_s)
+    signals = _signals(list(robots)[:max_signal_robots], window, wheel_speed_mm_s)
     state = "collapsed" if collapse_side_panels else None
     panels = [rrb.TimePanel(timeline=TIMELINE, state=state)]
     if collapse_side_panels:

@@ -2,7 +2,9 @@
 
 ``results/umbmark/<phase>/<robot>/<dir>`` UMBmark end errors (circles CW, squares CCW) with
 ``.../cg`` their centre of gravity (the seed's Fig. 5); ``results/linear/<phase>`` the mean
-linear error per robot as bars, ``results/linear/table`` the numbers (Fig. 6);
+linear error per robot as bars (``Boxes2D`` on a 2D view, y up, mm: Rerun's bar chart can only
+number its bars, so the robot ids under the bars, ``results/linear/robots``, a labelled grid
+and a legend are drawn beside them), ``results/linear/table`` the numbers (Fig. 6);
 ``results/dimensions`` the measured R_l, R_r, L with se and 95 % CI per estimator, applied and
 truth (Fig. 4); ``results/statistics``, ``results/outliers``, ``results/summary`` Markdown.
 All static. Pure: returns ``(entity path, [archetypes])``.
@@ -10,6 +12,7 @@ All static. Pure: returns ``(entity path, [archetypes])``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -97,32 +100,88 @@ def _umbmark_entities(robots: Mapping[str, Any], index: Mapping[str, int]) -> En
     return out
 
 
+def _nice_step(span: float) -> float:
+    """A grid step of 1, 2 or 5 × 10^k giving about four lines over ``span``."""
+    raw = max(span, 1e-9) / 4.0
+    mag = 10.0 ** math.floor(math.log10(raw))
+    return next(k * mag for k in (1.0, 2.0, 5.0, 10.0) if k * mag >= raw)
+
+
+def _text(path: str, xy: Sequence[Sequence[float]], labels: Sequence[str]) -> tuple:
+    """Labels on zero-size points (a box's own label is misplaced under the y flip)."""
+    pts = rr.Points2D(xy, radii=[0.0], labels=list(labels), show_labels=True, colors=[(90, 90, 90)])
+    return (path, [pts])
+
+
+#: The bar chart's frame (chart units, y up): bars span y 0..CHART_H, slots x 0..CHART_W;
+#: the blueprint's bounds (:data:`~.blueprint.LINEAR_BOUNDS`) hold it with its labels.
+CHART_W, CHART_H = 100.0, 60.0
+
+
+def _bar_chart(ids: Sequence[str], means: Mapping[str, np.ndarray]) -> Entities:
+    """Mean linear error per robot as bars on a 2D view (y up): before left, after right of
+    each robot's slot, robot ids under the slots, a grid labelled in mm and a legend. Values
+    are scaled into a fixed frame (:data:`CHART_W` × :data:`CHART_H`) so the view's bounds
+    are known in advance."""
+    vals = np.concatenate([v for v in means.values()] + [np.zeros(1)])
+    step = _nice_step(float(vals.max() - vals.min()))
+    lo = step * math.floor(min(vals.min(), 0.0) / step)
+    hi = step * math.ceil(max(vals.max(), 0.0) / step)
+    k = CHART_H / max(hi - lo, 1e-9)
+
+    def y(v):
+        return (np.asarray(v, float) - lo) * k
+
+    slot = CHART_W / len(ids)
+    half_w = min(0.18 * slot, 6.0)
+    x = slot * (np.arange(len(ids)) + 0.5)
+    out: Entities = [("results/linear", [rr.Transform3D(scale=[1.0, -1.0, 1.0])])]
+    for j, (ph, v) in enumerate(means.items()):
+        cx, colour = x + (2 * j - 1) * 1.1 * half_w, PHASE_COLOURS[ph]
+        half = np.c_[np.full(len(v), half_w), np.abs(v) * k / 2.0 + 1e-6]
+        box = rr.Boxes2D(
+            centers=np.c_[cx, y(v / 2.0)], half_sizes=half, colors=[colour], radii=[-1.5]
+        )
+        inner = 0.6 * half_w  # a fill: wide lines (round ends) inside the outline
+        tall = np.abs(v) * k > 2.0 * inner
+        fill = [[[c, y(0.0) + np.sign(e) * inner], [c, y(e) - np.sign(e) * inner]]
+                for c, e in zip(cx[tall], v[tall], strict=True)]  # fmt: skip
+        arch: list[Any] = [box]
+        if fill:
+            arch.append(rr.LineStrips2D(fill, radii=[inner], colors=[colour]))
+        out.append((f"results/linear/{ph}", arch))
+        if len(ids) <= 12:
+            at = np.c_[cx, y(v) + np.where(v < 0, -4.0, 4.0)]
+            out.append(_text(f"results/linear/{ph}/values", at, [f"{e:.1f}" for e in v]))
+    grid = np.arange(round(lo / step), round(hi / step) + 1) * step
+    lines = [[[0.0, y(g)], [CHART_W, y(g)]] for g in grid]
+    width = [-1.0 if g == 0 else -0.3 for g in grid]
+    out.append(("results/linear/grid", [rr.LineStrips2D(lines, radii=width, colors=[(150,) * 3])]))
+    out.append(_text("results/linear/grid/labels", [[-12.0, y(g)] for g in grid],
+                     [f"{g:g} mm" for g in grid]))  # fmt: skip
+    if len(ids) <= 30:
+        out.append(_text("results/linear/robots", np.c_[x, np.full(len(ids), -9.0)], ids))
+    for j, (ph, text) in enumerate((("baseline", "before"), ("calibrated", "after"))):
+        kx = 30.0 * j
+        box = rr.LineStrips2D([[[kx, CHART_H + 12.0], [kx + 6.0, CHART_H + 12.0]]],
+                              radii=[1.5], colors=[PHASE_COLOURS[ph]])  # fmt: skip
+        out.append((f"results/linear/legend/{ph}", [box]))
+        out.append(_text(f"results/linear/legend/{ph}/text", [[kx + 15.0, CHART_H + 12.0]], [text]))
+    return out
+
+
 def _linear_entities(robots: Mapping[str, Any]) -> Entities:
-    out: Entities = []
     ids = sorted(robots)
     errs = {
         ph: [list(_phase(robots[r], ph).get("linear_error_mm") or []) for r in ids] for ph in PHASES
     }
-    for k, ph in enumerate(PHASES):
-        if not any(errs[ph]):
-            continue
-        means = np.array([np.mean(e) if e else 0.0 for e in errs[ph]])
-        out.append(
-            (
-                f"results/linear/{ph}",
-                [
-                    rr.BarChart(
-                        means,
-                        abscissa=np.arange(len(ids)) + (k - 0.5) * 0.4,
-                        widths=np.full(len(ids), 0.4),
-                        color=PHASE_COLOURS[ph],
-                    )
-                ],
-            )
-        )
+    means = {
+        ph: np.array([np.mean(e) if e else 0.0 for e in errs[ph]]) for ph in PHASES if any(errs[ph])
+    }
+    out = _bar_chart(ids, means) if means and ids else []
     rows = []
     for i, rid in enumerate(ids):
-        cells: list[Any] = [i, rid]
+        cells: list[Any] = [rid]
         for ph in PHASES:
             e = errs[ph][i]
             cells += [
@@ -132,7 +191,6 @@ def _linear_entities(robots: Mapping[str, Any]) -> Entities:
             ]
         rows.append(cells)
     head = [
-        "bar",
         "robot",
         "mean before",
         "mean \\|e\\| before",
