@@ -35,7 +35,7 @@ import msgspec
 import zenoh
 
 from odocal.agent import busclient as BC
-from odocal.coordinator.campaign.runner import OPEN_RUN_STATES
+from odocal.coordinator.campaign.inbox import OPEN_RUN_STATES
 from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.store import Store
 from odocal.schemas import bus as B

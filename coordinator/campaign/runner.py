@@ -7,7 +7,8 @@ Each robot gets a worker thread that walks the seed's protocol
 completes or its :class:`~odocal.coordinator.campaign.retry.RetryBudget` is spent; then the
 robot is marked failed with the reason and the others carry on. Everything is written to the
 :class:`~odocal.coordinator.store.Store` before it is acted on: results and events by the bus
-hooks as they arrive, run states by the workers.
+hooks as they arrive (:class:`~odocal.coordinator.campaign.inbox.RunInbox`), run states by the
+workers.
 
 The walk of one robot is :meth:`CampaignRunner.attended_walk` unless :attr:`~CampaignRunner.walk`
 is replaced (the hands-off chain, :mod:`~odocal.coordinator.campaign.hands_off`, drives its
@@ -29,6 +30,7 @@ from collections.abc import Callable, Mapping
 import msgspec
 
 from odocal.coordinator.campaign.apply import ApplyError, ParamsApplier
+from odocal.coordinator.campaign.inbox import RunInbox
 from odocal.coordinator.campaign.operator import AttendedStart, AutoOperator, Operator, StartPolicy
 from odocal.coordinator.campaign.plan import (
     CampaignConfig,
@@ -47,7 +49,6 @@ from odocal.coordinator.estimation.records import RobotRuns
 from odocal.coordinator.fleet_bus import FleetBus, RobotLost
 from odocal.coordinator.results.document import estimate_to_dict
 from odocal.coordinator.results.from_store import campaign_results, stored_runs
-from odocal.coordinator.results.hands_off import TRUTH_NOTES
 from odocal.coordinator.store import Store, StoreError
 from odocal.schemas import bus
 from odocal.schemas.params import RobotParams
@@ -56,10 +57,6 @@ log = logging.getLogger(__name__)
 
 #: Run states that count as over (the progress and the ETA).
 OVER_STATES = ("completed", "skipped")
-#: Run states in which a run's events, result and measurement are stored.
-OPEN_RUN_STATES = ("planned", "running")
-#: Events stored per run; a normal run has a few dozen (lifecycle, ticks, sections).
-EVENTS_PER_RUN = 1000
 
 
 class RobotFailed(RuntimeError):
@@ -117,60 +114,13 @@ class CampaignRunner:
         self.on_runs_done: Callable[[], None] | None = None
         self._stop = threading.Event()
         self.store_error: StoreError | None = None
-        #: messages not stored because they did not belong (by kind): see :meth:`_belongs`
-        self.refused: Counter[str] = Counter()
-        self._refused_runs: set[tuple[str, str]] = set()  # logged once each, then counted
-        self._events_per_run: dict[str, int] = {}
-        fleet_bus.on_result.append(self._persist_result)
-        fleet_bus.on_event.append(self._persist_event)
-        fleet_bus.on_measurement.append(self._persist_measurement)
+        #: what the bus brings is stored by it, for this campaign's open runs only
+        self.inbox = RunInbox(store, fleet_bus, campaign_id)
 
-    # --- persistence hooks (Zenoh threads) ---------------------------------------------------
-    def _belongs(self, run_id: str, robot: str, what: str, states=OPEN_RUN_STATES) -> bool:
-        """A message is stored only for a run of this campaign in ``states`` (open: planned or
-        running) of the robot that sent it (the bus client checked the sender against the key)."""
-        if not run_id.startswith(self.cid + "."):
-            return False
-        row = self.store.run(run_id)
-        if row is not None and row.robot_id == robot and row.status in states:
-            return True
-        with self.progress.lock:
-            self.refused[what] += 1
-            first = (what, run_id) not in self._refused_runs
-            self._refused_runs.add((what, run_id))
-        (log.warning if first else log.debug)(
-            "dropped a %s for %s from robot %s (not its open run)%s",
-            what, run_id, robot, "; more are counted, not logged" if first else "",
-        )  # fmt: skip
-        return False
-
-    def _persist_result(self, msg: bus.RunResult, raw: bytes) -> None:
-        if self._belongs(msg.run_id, msg.robot_id, "result"):
-            self.store.save_result_payload(msg.run_id, raw)
-
-    def _persist_event(self, msg: bus.RunEvent, raw: bytes) -> None:
-        if not msg.run_id or not self._belongs(msg.run_id, msg.robot_id, "event"):
-            return
-        with self.progress.lock:
-            n = self._events_per_run[msg.run_id] = self._events_per_run.get(msg.run_id, 0) + 1
-        if n > EVENTS_PER_RUN:
-            with self.progress.lock:
-                self.refused["event over the per-run cap"] += 1
-            return
-        self.store.add_event(msg.run_id, raw)
-
-    def _persist_measurement(self, msg: bus.Measurement) -> None:
-        truth = msg.note in TRUTH_NOTES  # the simulator's: it only scores, and may trail the run
-        states = OPEN_RUN_STATES + ("completed",) if truth else OPEN_RUN_STATES
-        if not self._belongs(msg.run_id, msg.robot_id, "measurement", states):
-            return
-        if truth:
-            body = {"x_mm": msg.x_mm, "y_mm": msg.y_mm, "theta_deg": msg.theta_deg}
-            self.store.put_note(self.cid, msg.robot_id, TRUTH_NOTES[msg.note] + msg.run_id, body)
-        else:
-            self.store.add_measurement(
-                msg.run_id, msg.robot_id, msg.x_mm, msg.y_mm, msg.theta_deg, msg.source
-            )
+    @property
+    def refused(self) -> Counter[str]:
+        """Messages not stored because they did not belong (by kind; :class:`RunInbox`)."""
+        return self.inbox.refused
 
     # --- the campaign ------------------------------------------------------------------------
     def start(self) -> None:
@@ -388,7 +338,7 @@ class CampaignRunner:
         params = self.in_force(rid)
         self.store.start_run(run_id, params.version if params else None)
         reply = self.bus.run(rid, run_cmd(spec, self.cfg, button))
-        if reply.status != "accepted":
+        if reply.status != "accepted" and not self._accepted_late(reply, rid, run_id):
             return refused(reply.code, reply.reason)
         try:
             result = self.bus.wait_result(
@@ -411,6 +361,18 @@ class CampaignRunner:
             self.progress.run_done(rid, run_id)
             self._changed()
         return COMPLETED
+
+    def _accepted_late(self, reply: bus.CmdReply, rid: str, run_id: str) -> bool:
+        """Whether a run whose acceptance did not come in time (a loaded bus) runs anyway: the
+        agent's ``info`` names it as its current run (then its result is waited for, not a
+        second run started)."""
+        if reply.code != "timeout":
+            return False
+        info = self.bus.info(rid)
+        if info is None or info.current_run_id != run_id:
+            return False
+        log.info("%s: accepted after the command's timeout; waiting for its result", run_id)
+        return True
 
     def _after_refusal(self, spec: RunSpec, outcome: Outcome, costly: bool) -> None:
         """Make the robot ready for the next try after a refusal."""

@@ -16,8 +16,9 @@ import msgspec
 import pytest
 
 from odocal.agent import zsession as Z
+from odocal.coordinator.campaign.inbox import EVENTS_PER_RUN
 from odocal.coordinator.campaign.plan import CampaignConfig, phase_runs
-from odocal.coordinator.campaign.runner import EVENTS_PER_RUN, CampaignRunner
+from odocal.coordinator.campaign.runner import CampaignRunner
 from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.store import Store
 from odocal.schemas import bus
