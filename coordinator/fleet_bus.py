@@ -42,6 +42,14 @@ from odocal.schemas.params import RobotParams
 log = logging.getLogger(__name__)
 
 
+#: How long a run command waits for the agent's answer (s). The agent answers once the robot
+#: accepted, after up to two serial tries of ``serial_timeout_s`` (2 s each on the simulator's
+#: virtual clock); a loaded bus adds to it. A healthy robot answers in well under a second, so
+#: the wait matters only when something is slow, and then a late acceptance must not become a
+#: second run (``runner._accepted_late``).
+RUN_COMMAND_TIMEOUT_S = 15.0
+
+
 class RobotLost(RuntimeError):
     """The robot's agent left the bus (liveliness token gone) while we waited on it."""
 
@@ -87,7 +95,9 @@ class FleetBus:
         session: zenoh.Session,
         fleet: str,
         params_source: Callable[[str], RobotParams | None] | None = None,
+        command_timeout_s: float = RUN_COMMAND_TIMEOUT_S,
     ) -> None:
+        self.command_timeout_s = command_timeout_s
         self.session = session
         self.client = BusClient(session, fleet, name="coordinator")
         self.keys = self.client.keys
@@ -330,9 +340,10 @@ class FleetBus:
         with self._cond:
             return self._gone_epoch.get(robot, 0)
 
-    def run(self, robot: str, cmd: bus.RunCmd, timeout: float = 5.0) -> bus.CmdReply:
-        """Send a run command; the reply, or an error reply (``timeout``, ``no_agent``)."""
-        return self.client.run(robot, cmd, timeout)
+    def run(self, robot: str, cmd: bus.RunCmd, timeout: float | None = None) -> bus.CmdReply:
+        """Send a run command; the reply, or an error reply (``timeout``, ``no_agent``) after
+        ``timeout`` (default :attr:`command_timeout_s`)."""
+        return self.client.run(robot, cmd, self.command_timeout_s if timeout is None else timeout)
 
     def stop(self, robot: str, reason: str = "", timeout: float = 5.0) -> bus.CmdReply:
         return self.client.stop(robot, reason, timeout)

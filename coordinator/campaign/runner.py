@@ -57,6 +57,8 @@ log = logging.getLogger(__name__)
 
 #: Run states that count as over (the progress and the ETA).
 OVER_STATES = ("completed", "skipped")
+#: ``info`` asked this often (1 s apart) whether a run whose acceptance timed out runs anyway.
+LATE_INFO_TRIES = 3
 
 
 class RobotFailed(RuntimeError):
@@ -368,11 +370,14 @@ class CampaignRunner:
         second run started)."""
         if reply.code != "timeout":
             return False
-        info = self.bus.info(rid)
-        if info is None or info.current_run_id != run_id:
-            return False
-        log.info("%s: accepted after the command's timeout; waiting for its result", run_id)
-        return True
+        for _ in range(LATE_INFO_TRIES):  # the agent may not have reached the command yet
+            info = self.bus.info(rid)
+            if info is not None and info.current_run_id == run_id:
+                log.info("%s: accepted after the command's timeout; waiting for its result", run_id)
+                return True
+            if self._stop.wait(1.0):
+                return False
+        return False
 
     def _after_refusal(self, spec: RunSpec, outcome: Outcome, costly: bool) -> None:
         """Make the robot ready for the next try after a refusal."""

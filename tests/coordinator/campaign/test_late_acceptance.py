@@ -81,8 +81,8 @@ def test_a_run_accepted_after_the_timeout_is_waited_for_not_driven_again(tmp_pat
     cfg = CampaignConfig(circuit_runs_per_direction=1, max_attempts=2, run_timeout_s=20.0)
     session = Z.open_session(Z.make_config(listen=[], connect=[]))
     store = Store(tmp_path / "store.sqlite")
-    fb = FleetBus(session, "late", params_source=lambda _rid: datasheet())
-    robot = LateRobot(session, fb.keys, late_s=6.0)  # FleetBus.run waits 5 s
+    fb = FleetBus(session, "late", params_source=lambda _rid: datasheet(), command_timeout_s=2.0)
+    robot = LateRobot(session, fb.keys, late_s=3.0)
     try:
         assert fb.wait_for_robots(robots=["S"], timeout=10) == {"S"}
         runner = CampaignRunner(store, fb, "c-late", "late", ["S"], cfg, reconnect_timeout_s=2)
