@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 
 
 #: How long a run command waits for the agent's answer (s). The agent answers once the robot
-#: accepted, after up to two serial tries of ``serial_timeout_s`` (2 s each on the simulator's
+#: accepted, after up to two serial tries of ``serial_timeout_s`` (5 s each on the simulator's
 #: virtual clock); a loaded bus adds to it. A healthy robot answers in well under a second, so
 #: the wait matters only when something is slow, and then a late acceptance must not become a
 #: second run (``runner._accepted_late``).

@@ -63,9 +63,10 @@ VIRTUAL_READ_TIMEOUT_S = 5.0
 
 #: Reply timeout of the agents' serial requests on the virtual clock, wall seconds (the
 #: agent's default is 0.5 s). The robot answers within a control period of simulated time, but
-#: a fleet that saturates the machine (1,000 robots) takes longer than 0.5 s of wall time to
-#: get there.
-VIRTUAL_SERIAL_TIMEOUT_S = 2.0
+#: a fleet that saturates the machine takes longer in wall time to get there: at 1,000 robots
+#: on 2 cores, 2 s was exceeded for every try of 17 robots' parameter writes while the whole
+#: fleet estimated and applied at once. A real loss costs a retry this much later.
+VIRTUAL_SERIAL_TIMEOUT_S = 5.0
 
 #: Samples per published ground-truth batch (5 s at the fleet's 50 ms truth period; a run's
 #: last samples are flushed before its result). Small batches of a fast fleet would flood the
