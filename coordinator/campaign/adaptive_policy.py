@@ -16,7 +16,9 @@ simulated or synthetic runs.
    model standard errors reach the targets or the budget is spent. The stopping rule uses the
    model covariance (data-independent but for the estimate it is evaluated at), never this
    robot's χ²-scaled one: stopping on a noisy standard error selects the runs whose χ² came out
-   small and leaves intervals too short (measured in the benchmark).
+   small and leaves intervals too short (measured in the benchmark). Near-ties between
+   candidates go to the direction driven less (:func:`~odocal.coordinator.estimation.design.untie`),
+   so the design does not read p̂'s noise.
 3. **Apply** (the walk), then **post**: the sequential test
    (:mod:`~odocal.coordinator.estimation.sequential`) against the runs before the change, each
    post run the kind with the largest expected log-likelihood ratio per second (capped at what
@@ -30,6 +32,7 @@ after is post evidence only.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -241,6 +244,8 @@ class RobotPolicy:
         spent = self.driving_s(post=False)
         every = D.rank(info, self.candidates(p), targets)
         ranked = [c for c in every if spent + c.seconds <= s.budget_s and c.gain > 0]
+        driven = Counter(r.kind.key for r in self.runs if not r.post)
+        ranked = D.untie(ranked, driven)
         if not ranked:
             phi = D.criterion(D.covariance(info), targets)
             why = "budget spent" if any(c.gain > 0 for c in every) else "no run would help"

@@ -52,6 +52,22 @@ cannot justify; runs are driven at the campaign's speed. The UMBmark square's si
 is only the start mark (the robot drives by odometry and a ruler measures where it stops), the
 model states the noise per side millimetre and per turn, and L is learnt from turns — a 200 mm
 square turns 1.8 times as often per second as the printed 500 mm one.
+
+Ties: the design must not read the noise
+----------------------------------------
+The information is evaluated at the current estimate p̂, so a choice between two kinds whose
+rates differ by less than p̂'s own noise moves them is decided by the noise. A circuit's two
+directions are such a pair (their rates differ by 0.02–0.2 %, the sign set by where p̂_L
+happens to lie), and the first such choice locks the whole design into one of two mirror
+images (4 CCW + 7 CW circuits with 9 CCW + 4 CW squares, or the reverse). The branch then
+depends on the opening's errors, and the estimate's conditional spread on each branch is not
+the one its information states: over 400 synthetic robots under the stated model the radii's
+z-scores had mean square 1.01 / 1.18 (R_l / R_r; 2.5 sd above 1), coverage of R_r 0.93, while
+the same final run lists driven as fixed designs gave 0.99 / 0.94 (1,000 robots). So rates
+within :data:`RATE_TIE` of the best are a tie, and a tie goes to the direction this robot has
+driven less of that procedure and size (:func:`untie`): the choice then depends on the runs
+driven so far, not on p̂'s noise, and CW and CCW stay balanced (Borenstein's rule). A real
+difference in information (a 1 % faster reduction) still wins.
 """
 
 from __future__ import annotations
@@ -75,6 +91,9 @@ from odocal.coordinator.estimation.records import (
 from odocal.schemas.params import RobotParams
 
 FloatArray = NDArray[np.float64]
+#: Rates within this fraction of the best are a tie (module docstring: the noise of p̂ moves a
+#: circuit's two directions' rates by 0.02–0.2 %; a real difference of information is larger).
+RATE_TIE = 0.01
 Procedure = Literal["circuit", "linear", "umbmark"]
 #: The joint estimator's data type (block) of each procedure.
 DATA_TYPE = {"circuit": "circuit", "linear": "linear", "umbmark": "umbmark"}
@@ -280,3 +299,27 @@ def d_optimal_rank(
     base = np.linalg.slogdet(i0)[1]
     vals = [(k, (np.linalg.slogdet(i0 + ik)[1] - base) / s) for k, ik, s in candidates]
     return sorted(vals, key=lambda kv: -kv[1])
+
+
+def untie(
+    ranked: Sequence[Choice], driven: Mapping[str, int], tie: float = RATE_TIE
+) -> list[Choice]:
+    r"""``ranked`` (best rate first) with the tie at the top resolved without the data: among
+    the choices whose rate is within ``tie`` of the best, the one whose direction this robot has
+    driven least of its procedure and size (``driven``: runs per :attr:`RunKind.key`), i.e. the
+    smallest :math:`n_{k} - n_{\bar k}` (:math:`\bar k` the same kind the other way), then the
+    kind's name (``circuit.ccw`` before ``circuit.cw``: a fixed order, never the rates', which
+    carry the noise). The rest keep their order."""
+    if not ranked or not ranked[0].rate > 0:
+        return list(ranked)
+    best = ranked[0].rate
+    near = [c for c in ranked if c.rate >= (1.0 - tie) * best]
+
+    def excess(c: Choice) -> int:
+        other = msgspec.structs.replace(
+            c.kind, direction="cw" if c.kind.direction == "ccw" else "ccw"
+        )
+        return driven.get(c.kind.key, 0) - driven.get(other.key, 0)
+
+    pick = min(near, key=lambda c: (excess(c), c.kind.key))  # never the rates' order
+    return [pick, *(c for c in ranked if c is not pick)]

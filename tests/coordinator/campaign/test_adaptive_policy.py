@@ -140,3 +140,57 @@ def test_options_parse_and_refuse():
     assert AO.parse_sides("500, 200") == (500, 200)
     with pytest.raises(ValueError, match="100–5000"):
         AO.parse_sides("50")
+
+
+def _design_of(truth, seed: int, settings: AdaptiveSettings = LOOSE) -> list[str]:
+    pol = drive(RobotPolicy(settings, NOMINAL), truth, np.random.default_rng(seed), post=False)
+    return [r.kind.key for r in pol.runs]
+
+
+def test_the_design_does_not_read_the_noise():
+    """Robots of one truth drive one run list whatever their noise: near-ties (a circuit's two
+    directions, whose rates differ by < 0.2 % as p̂ moves) are broken by what was driven, not
+    by p̂. Before ``design.untie`` a robot with R_r close to R_l drove one of two mirror
+    designs (CW-heavy circuits with CCW-heavy squares, or the reverse) by the sign of its
+    opening's errors, and the estimate's spread on each branch was not its information's."""
+    truth = np.array([16.25, 16.26, 42.95])  # R_r ≈ R_l: the old code split 5 : 1 here
+    designs = {tuple(_design_of(truth, seed)) for seed in range(6)}
+    assert len(designs) == 1, designs
+    (design,) = designs
+    circuits = [k for k in design if k.startswith("circuit")]
+    assert abs(circuits.count("circuit.ccw") - circuits.count("circuit.cw")) <= 1
+
+
+def test_a_tie_goes_to_the_direction_driven_less():
+    kind = {d: D.RunKind(procedure="circuit", direction=d) for d in ("ccw", "cw")}
+
+    def choice(d: str, rate: float) -> D.Choice:
+        return D.Choice(kind=kind[d], gain=rate, seconds=1.0, rate=rate, se_after=(0.0,) * 3,
+                        criterion_after=0.0)  # fmt: skip
+
+    ranked = [choice("cw", 1.0), choice("ccw", 0.995)]
+    assert D.untie(ranked, {})[0].kind.direction == "ccw"  # even: the fixed order
+    assert D.untie(ranked, {"circuit.ccw": 2, "circuit.cw": 1})[0].kind.direction == "cw"
+    assert D.untie([choice("cw", 1.0), choice("ccw", 0.9)], {})[0].kind.direction == "cw"
+
+
+@pytest.mark.slow
+def test_adaptive_intervals_cover_under_the_stated_model():
+    """Coverage of the 95 % intervals over 300 synthetic robots (scenario truths, stated model,
+    seeded), each within 3 binomial sd of 0.95 (± 0.038), and the z-scores' mean square within
+    3 sd of 1 (± 0.24)."""
+    from odocal.schemas import scenario as S
+
+    n = 300
+    sc = S.parse_scenario(f"seed = 7\ngenerate = {n}\n")
+    z = []
+    for i, robot in enumerate(sc.robots()):
+        t = np.array(robot.dimensions(), dtype=float)
+        t[:2] *= NOMINAL.counts_per_rev / robot.counts_per_rev
+        pol = drive(RobotPolicy(LOOSE, NOMINAL), t, np.random.default_rng(10_000 + i), post=False)
+        z.append((np.array(pol.estimate.values) - t) / np.array(pol.estimate.se))
+    z = np.array(z)
+    cover = (np.abs(z) <= 1.959964).mean(axis=0)
+    sd = math.sqrt(0.95 * 0.05 / n)
+    assert np.all(np.abs(cover - 0.95) <= 3 * sd), cover
+    assert np.all(np.abs((z**2).mean(axis=0) - 1.0) <= 3 * math.sqrt(2 / n)), (z**2).mean(axis=0)
