@@ -22,7 +22,10 @@ tracks a robot takes the best candidate whose track is free (``fallback`` in its
 when that was not the best).
 
 A resumed campaign replays each robot's completed runs into a new policy (in the order they
-ended), skips runs planned but not completed (the design chooses again), and goes on.
+ended; each trace entry keeps why it was chosen, from the record before the stop, and says
+``resumed``), skips runs planned but not completed (the design chooses again), and goes on; a
+robot whose parameters were applied before the stop keeps its calibration's stop reason and
+goes on with its post phase.
 """
 
 from __future__ import annotations
@@ -132,6 +135,7 @@ class AdaptiveWalk:
         if applied is None:
             while choices := policy.next_runs():
                 self._drive(rid, policy, choices, post=False)
+            self._note(rid, policy)  # the stop reason on record before the estimate
             if policy.estimate is None:
                 raise RobotFailed(f"no estimate: {policy.stop_reason}")
             r.set_status(rid, "estimate")
@@ -228,22 +232,37 @@ class AdaptiveWalk:
         done = sorted((x for x in rows if x.status == "completed"), key=lambda x: x.ended_at or 0)
         pre = [x for x in done if x.phase != "post"]
         post = [x for x in done if x.phase == "post"]
+        before = r.store.notes(r.cid, rid).get(ADAPTIVE_NOTE) or {}
+        chosen = {e.get("run_id"): e for e in before.get("runs", [])}
         for row in pre:
-            self._replay_one(policy, row.run_id, post=False)
+            self._replay_one(policy, row.run_id, False, chosen.get(row.run_id))
         applied = self._applied(rid)
         if applied is None:
             return None
+        # calibration ended before the stop: its reason is the record's, or (a record written
+        # before it was known) the policy's answer on the same runs
+        policy.stop_reason = before.get("stop", "")
+        if not policy.stop_reason:
+            policy.next_runs()  # sets it, unless the pool has moved since
+            policy.stop_reason = policy.stop_reason or "applied before the resume"
         if r.store.estimates(r.cid, rid) and policy.estimate is not None:
             policy.start_post(applied)
             for row in post:
-                self._replay_one(policy, row.run_id, post=True)
+                self._replay_one(policy, row.run_id, True, chosen.get(row.run_id))
         return applied
 
-    def _replay_one(self, policy: RobotPolicy, run_id: str, post: bool) -> None:
+    def _replay_one(self, policy: RobotPolicy, run_id: str, post: bool, was: dict | None) -> None:
+        """One completed run into ``policy``; its trace entry keeps why it was chosen (``was``,
+        the record before the stop) and says it was replayed (``resumed``)."""
         result, record = self._stored(run_id)
         secs = max(0, result.t_end_ms - result.t_start_ms) / 1000.0
         add = policy.add_post if post else policy.add
-        add(kind_of(result), record, result.params, secs, run_id)["why"] = "replayed on resume"
+        entry = add(kind_of(result), record, result.params, secs, run_id)
+        if was is not None:  # why it was chosen, and what was predicted then
+            keep = ("why", "expected_gain", "gain_per_s", "predicted_se_mm", "fallback",
+                    "expected_log_e", "log_e_per_s")  # fmt: skip
+            entry |= {k: was[k] for k in keep if k in was}
+        entry["resumed"] = True
 
     def _applied(self, rid: str) -> RobotParams | None:
         r = self.r

@@ -110,8 +110,11 @@ def test_a_stopped_adaptive_campaign_resumes_from_its_completed_runs(tmp_path) -
         a = r["adaptive"]
         assert a["improvement"]["decision"] == "improved", (rid, a["improvement"])
         mine = sorted(k for k, v in before.items() if v[0] == rid)
-        replayed = sorted(e["run_id"] for e in a["runs"] if e["why"] == "replayed on resume")
+        replayed = sorted(e["run_id"] for e in a["runs"] if e.get("resumed"))
         assert replayed == mine, rid  # every completed run replayed, once
+        # ... and still says why it was chosen (the record from before the stop)
+        assert all(e["why"] in ("opening", "design", "sequential test") for e in a["runs"])
+        assert all("expected_gain" in e for e in a["runs"] if e["why"] == "design")
         completed = [k for k, v in after.items() if v[0] == rid and v[1] == "completed"]
         assert len(a["runs"]) == len(completed) == r["runs"]["completed"]
         assert a["driving_s"]["total"] == pytest.approx(r["robot_time_s"], abs=0.5)
