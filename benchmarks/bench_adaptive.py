@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import time
 
 import numpy as np
@@ -56,7 +57,9 @@ from odocal.coordinator.estimation.records import PARAM_NAMES, NoiseModel, defau
 from odocal.coordinator.results.document import phase_summary, robot_tests
 from odocal.schemas import scenario as S
 
-SEED, N, WAVE, N_SYN = 21, 50, 10, 100
+#: 200 simulated robots: coverage's binomial sd is then 0.015, so the 0.93–0.97 band is ± 1.3
+#: sd (at 50 robots, ± 0.65 sd: a calibrated estimator falls outside it half the time)
+SEED, N, WAVE, N_SYN = 21, 200, 10, 100
 SHORT = ("R_l", "R_r", "L")
 
 
@@ -110,7 +113,13 @@ def _fixed_shown(runs) -> bool:
     return p("linear_abs_error") < 0.05 and min(p("orientation_error"), p("return_error")) < 0.05
 
 
-def _accuracy_figures(tag: str, err: dict, cover: dict, params: dict) -> list[Figure]:
+def _accuracy_figures(
+    tag: str, err: dict, cover: dict, params: dict, zsq: dict | None = None
+) -> list[Figure]:
+    """RMS, bias, coverage (with its binomial sd) and, where given, the z-scores' mean square
+    (``zsq``: (robots, 3) squared z per protocol; 1 when the intervals are right, and far more
+    sensitive than coverage: its sd is √(2/n), coverage's 0.22/√n in the same units)."""
+    zsq = zsq or {}
     out = []
     for j, name in enumerate(SHORT):
         for proto in ("fixed", "adaptive"):
@@ -129,14 +138,28 @@ def _accuracy_figures(tag: str, err: dict, cover: dict, params: dict) -> list[Fi
                     f"{tag}_bias_um_{name}_{proto}", "um", [1000 * float(e.mean())], params, False
                 )
             )
+            c, n = float(cover[proto][:, j].mean()), len(cover[proto])
+            sd = math.sqrt(0.95 * 0.05 / n)
             out.append(
                 Figure(
                     f"{tag}_coverage_{name}_{proto}",
                     "fraction",
-                    [float(cover[proto][:, j].mean())],
+                    [c],
                     params,
+                    note=f"{n} robots: binomial sd {sd:.3f} at 0.95",
                 )
             )
+            if proto in zsq:
+                m = float(np.mean(zsq[proto][:, j]))
+                out.append(
+                    Figure(
+                        f"{tag}_z2_{name}_{proto}",
+                        "x",
+                        [m],
+                        params,
+                        note=f"mean squared z-score; 1 ± {1.96 * math.sqrt(2 / n):.2f} (95 %)",
+                    )
+                )
         a, b = err["adaptive"][:, j], err["fixed"][:, j]
         lo, hi = _bootstrap_ratio(a, b)
         ratio = float(np.sqrt(np.mean(a**2) / np.mean(b**2)))
@@ -167,6 +190,7 @@ def sim_figures(n: int, wave: int) -> list[Figure]:
     params = {"robots": n, "wave": wave, "seed": SEED, "print_scale_sd": 0.0}
     err = {"fixed": [], "adaptive": []}
     cover = {"fixed": [], "adaptive": []}
+    zsq: dict[str, list] = {"fixed": [], "adaptive": []}
     t_fix, t_ad, t_post, shown, placebo, fixed_shown, is_off = [], [], [], [], [], [], []
     e_before, e_fix, e_ad, used = [], [], [], []
     noise = attended_noise(settings)
@@ -175,9 +199,11 @@ def sim_figures(n: int, wave: int) -> list[Figure]:
         se_fix = np.array([joint.info[f"se_statistical_{p}"] for p in PARAM_NAMES])
         err["fixed"].append(np.array(fixed.applied[rid].dimensions()) - truth[i])
         cover["fixed"].append(np.abs(np.array(joint.values) - truth[i]) <= 1.959964 * se_fix)
+        zsq["fixed"].append(((np.array(joint.values) - truth[i]) / se_fix) ** 2)
         est = rb.policy.estimate
         err["adaptive"].append(np.array(rb.applied.dimensions()) - truth[i])
         cover["adaptive"].append(np.array(est.covers(tuple(truth[i]))))
+        zsq["adaptive"].append(((np.array(est.values) - truth[i]) / np.array(est.se)) ** 2)
         t_fix.append(sum(s.result.t_end_ms - s.result.t_start_ms for s in fixed.runs[rid]) / 1e3)
         t_ad.append(rb.policy.driving_s())
         t_post.append(rb.policy.driving_s(post=True))
@@ -191,7 +217,7 @@ def sim_figures(n: int, wave: int) -> list[Figure]:
         used.append(rb.policy.targets(est.values))
     err = {k: np.array(v) for k, v in err.items()}
     cover = {k: np.array(v, dtype=float) for k, v in cover.items()}
-    out = _accuracy_figures("sim", err, cover, params)
+    out = _accuracy_figures("sim", err, cover, params, {k: np.array(v) for k, v in zsq.items()})
     t_fix, t_ad = np.array(t_fix), np.array(t_ad)
 
     def add(name: str, unit: str, values, lower: bool = True, note: str = "") -> None:
@@ -299,7 +325,8 @@ def synthetic_figures(n: int) -> list[Figure]:
     for i, t in enumerate(truths):
         for name, cls in (("model", RobotPolicy), ("chi2", ChiSquaredStop)):
             pol = _drive(cls(exact, nominal), t, nominal, np.random.default_rng(1000 + i), nz)
-            rows[name].append((np.array(pol.estimate.values) - t, pol.estimate.covers(tuple(t))))
+            e = pol.estimate
+            rows[name].append((np.array(e.values) - t, e.covers(tuple(t)), np.array(e.se)))
             if name == "model":
                 times.append(pol.driving_s())
                 twin = copy.deepcopy(pol)
@@ -313,16 +340,22 @@ def synthetic_figures(n: int) -> list[Figure]:
                 placebo.append(twin.test.decision)
         camp = synthetic.campaign(np.random.default_rng(1000 + i), t, nominal=nominal, noise=nz)
         est = joint_estimate(camp, noise=nz)
-        rows["fixed"].append((np.array(est.values) - t, est.covers(tuple(t))))
+        rows["fixed"].append((np.array(est.values) - t, est.covers(tuple(t)), np.array(est.se)))
     params = {"robots": n, "seed": SEED, "model": "stated (synthetic)"}
     out = []
     for name, r in rows.items():
-        err = np.array([e for e, _ in r])
-        cov = np.array([c for _, c in r], dtype=float)
+        err = np.array([e for e, _, _ in r])
+        cov = np.array([c for _, c, _ in r], dtype=float)
+        z2 = (err / np.array([se for _, _, se in r])) ** 2
         for j, p in enumerate(SHORT):
             out.append(
-                Figure(f"syn_coverage_{p}_{name}", "fraction", [float(cov[:, j].mean())], params)
-            )
+                Figure(f"syn_coverage_{p}_{name}", "fraction", [float(cov[:, j].mean())], params,
+                       note=f"{n} robots: binomial sd {math.sqrt(0.0475 / n):.3f} at 0.95")
+            )  # fmt: skip
+            out.append(
+                Figure(f"syn_z2_{p}_{name}", "x", [float(z2[:, j].mean())], params,
+                       note=f"mean squared z-score; 1 ± {1.96 * math.sqrt(2 / n):.2f} (95 %)")
+            )  # fmt: skip
             out.append(
                 Figure(
                     f"syn_bias_um_{p}_{name}", "um", [1000 * float(err[:, j].mean())], params, False
@@ -388,6 +421,42 @@ def design_figures() -> list[Figure]:
 
 
 @benchmark("adaptive", "Adaptive campaign (design + sequential test) against the fixed protocol")
-def run(quick: bool) -> list[Figure]:
-    n, wave, n_syn = (6, 3, 12) if quick else (N, WAVE, N_SYN)
+def run(quick: bool, robots: int = N, synthetic_robots: int = N_SYN) -> list[Figure]:
+    n, wave, n_syn = (6, 3, 12) if quick else (robots, WAVE, synthetic_robots)
     return [*design_figures(), *sim_figures(n, wave), *synthetic_figures(n_syn)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m benchmarks.bench_adaptive [--robots N] [--synthetic N] [--out FILE]``: the
+    benchmark at another size (the document ``python -m benchmarks --only adaptive`` writes)."""
+    import argparse
+    import datetime
+    import json
+    from pathlib import Path
+
+    import benchmarks
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--robots", type=int, default=N, help=f"simulated robots (default {N})")
+    p.add_argument("--synthetic", type=int, default=N_SYN, help=f"synthetic ones ({N_SYN})")
+    p.add_argument("--out", default="benchmarks/results/adaptive.json")
+    a = p.parse_args(argv)
+    now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    doc: dict = {"schema": benchmarks.SCHEMA, "created": now, "quick": False,
+                 "machine": benchmarks.machine()}  # fmt: skip
+    t0 = time.perf_counter()
+    figures = run(False, a.robots, a.synthetic)
+    doc["benchmarks"] = {"adaptive": {
+        "description": "Adaptive campaign (design + sequential test) against the fixed protocol",
+        "seconds": round(time.perf_counter() - t0, 3),
+        "figures": [f.summary() for f in figures]}}  # fmt: skip
+    doc["machine"]["load_average_after"] = list(os.getloadavg())
+    Path(a.out).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    for f in figures:
+        s = f.summary()
+        print(f"{f.name}: median {s['median']:.4g} {f.unit} {f.note}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
