@@ -175,6 +175,7 @@ def test_a_tie_goes_to_the_direction_driven_less():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_adaptive_intervals_cover_under_the_stated_model():
     """Coverage of the 95 % intervals over 300 synthetic robots (scenario truths, stated model,
     seeded), each within 3 binomial sd of 0.95 (± 0.038), and the z-scores' mean square within
