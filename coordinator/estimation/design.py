@@ -57,17 +57,16 @@ Ties: the design must not read the noise
 ----------------------------------------
 The information is evaluated at the current estimate p̂, so a choice between two kinds whose
 rates differ by less than p̂'s own noise moves them is decided by the noise. A circuit's two
-directions are such a pair (their rates differ by 0.02–0.2 %, the sign set by where p̂_L
-happens to lie), and the first such choice locks the whole design into one of two mirror
-images (4 CCW + 7 CW circuits with 9 CCW + 4 CW squares, or the reverse). The branch then
-depends on the opening's errors, and the estimate's conditional spread on each branch is not
-the one its information states: over 400 synthetic robots under the stated model the radii's
-z-scores had mean square 1.01 / 1.18 (R_l / R_r; 2.5 sd above 1), coverage of R_r 0.93, while
-the same final run lists driven as fixed designs gave 0.99 / 0.94 (1,000 robots). So rates
-within :data:`RATE_TIE` of the best are a tie, and a tie goes to the direction this robot has
-driven less of that procedure and size (:func:`untie`): the choice then depends on the runs
-driven so far, not on p̂'s noise, and CW and CCW stay balanced (Borenstein's rule). A real
-difference in information (a 1 % faster reduction) still wins.
+directions are such a pair (their rates differ by 0.02–0.2 %, the sign set by where
+p̂_R_r − p̂_R_l lies), and that first choice sets the whole design on one of two mirror images
+(4 CCW + 7 CW circuits with 9 CCW + 4 CW squares, or the reverse): for a robot with R_r close to
+R_l, by its opening's noise. So rates within :data:`RATE_TIE` of the best are a tie, and a
+tie goes to the direction this robot has driven less of that procedure and size, then a fixed
+order (:func:`untie`): the choice depends on the runs driven so far, not on p̂'s noise, and CW
+and CCW stay balanced (Borenstein's rule). A real difference in information (a reduction 1 %
+faster) still wins. Measured (400 synthetic robots, stated model, docs/estimators.md): the
+coverage did not change measurably with it (R_r 0.93 before and after); it removes a
+dependence the intervals do not account for (a tie costs < 1 % of a run's reduction).
 """
 
 from __future__ import annotations
