@@ -52,6 +52,21 @@ cannot justify; runs are driven at the campaign's speed. The UMBmark square's si
 is only the start mark (the robot drives by odometry and a ruler measures where it stops), the
 model states the noise per side millimetre and per turn, and L is learnt from turns — a 200 mm
 square turns 1.8 times as often per second as the printed 500 mm one.
+
+Ties: the design must not read the noise
+----------------------------------------
+The information is evaluated at the current estimate p̂, so a choice between two kinds whose
+rates differ by less than p̂'s own noise moves them is decided by the noise. A circuit's two
+directions are such a pair (their rates differ by 0.02–0.2 %, the sign set by where
+p̂_R_r − p̂_R_l lies), and that first choice sets the whole design on one of two mirror images
+(4 CCW + 7 CW circuits with 9 CCW + 4 CW squares, or the reverse): for a robot with R_r close to
+R_l, by its opening's noise. So rates within :data:`RATE_TIE` of the best are a tie, and a
+tie goes to the direction this robot has driven less of that procedure and size, then a fixed
+order (:func:`untie`): the choice depends on the runs driven so far, not on p̂'s noise, and CW
+and CCW stay balanced (Borenstein's rule). A real difference in information (a reduction 1 %
+faster) still wins. Measured (400 synthetic robots, stated model, docs/estimators.md): the
+coverage did not change measurably with it (R_r 0.93 before and after); it removes a
+dependence the intervals do not account for (a tie costs < 1 % of a run's reduction).
 """
 
 from __future__ import annotations
@@ -75,6 +90,9 @@ from odocal.coordinator.estimation.records import (
 from odocal.schemas.params import RobotParams
 
 FloatArray = NDArray[np.float64]
+#: Rates within this fraction of the best are a tie (module docstring: the noise of p̂ moves a
+#: circuit's two directions' rates by 0.02–0.2 %; a real difference of information is larger).
+RATE_TIE = 0.01
 Procedure = Literal["circuit", "linear", "umbmark"]
 #: The joint estimator's data type (block) of each procedure.
 DATA_TYPE = {"circuit": "circuit", "linear": "linear", "umbmark": "umbmark"}
@@ -280,3 +298,27 @@ def d_optimal_rank(
     base = np.linalg.slogdet(i0)[1]
     vals = [(k, (np.linalg.slogdet(i0 + ik)[1] - base) / s) for k, ik, s in candidates]
     return sorted(vals, key=lambda kv: -kv[1])
+
+
+def untie(
+    ranked: Sequence[Choice], driven: Mapping[str, int], tie: float = RATE_TIE
+) -> list[Choice]:
+    r"""``ranked`` (best rate first) with the tie at the top resolved without the data: among
+    the choices whose rate is within ``tie`` of the best, the one whose direction this robot has
+    driven least of its procedure and size (``driven``: runs per :attr:`RunKind.key`), i.e. the
+    smallest :math:`n_{k} - n_{\bar k}` (:math:`\bar k` the same kind the other way), then the
+    kind's name (``circuit.ccw`` before ``circuit.cw``: a fixed order, never the rates', which
+    carry the noise). The rest keep their order."""
+    if not ranked or not ranked[0].rate > 0:
+        return list(ranked)
+    best = ranked[0].rate
+    near = [c for c in ranked if c.rate >= (1.0 - tie) * best]
+
+    def excess(c: Choice) -> int:
+        other = msgspec.structs.replace(
+            c.kind, direction="cw" if c.kind.direction == "ccw" else "ccw"
+        )
+        return driven.get(c.kind.key, 0) - driven.get(other.key, 0)
+
+    pick = min(near, key=lambda c: (excess(c), c.kind.key))  # never the rates' order
+    return [pick, *(c for c in ranked if c is not pick)]
