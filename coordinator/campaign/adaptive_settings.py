@@ -26,7 +26,7 @@ class AdaptiveSettings(msgspec.Struct, frozen=True, kw_only=True):
     alpha: float = 0.01
     beta: float = 0.05
     budget_s: float = 900.0
-    post_budget_s: float = 180.0
+    post_budget_s: float = 360.0
     circuit_mm: float = 500.0
     strip_mm: float | None = 500.0
     sides_mm: tuple[float, ...] = (500.0, 200.0, 100.0)
