@@ -7,11 +7,13 @@ odocal.coordinator.recording.child``. On the bus side it only hands payloads on:
 coordinator's :class:`~odocal.coordinator.fleet_bus.FleetBus` gives it every telemetry and
 truth sample undecoded (``on_bulk``: nothing in the coordinator decodes them any more) and every
 result, on the bus's own ordered thread, so the child sees a run's samples before its result.
-They are queued here and written to the child's stdin by a writer thread (a slow recording
-never stalls the bus; beyond :data:`QUEUE_BYTES` of bulk payloads waiting, new ones are dropped
-and counted in :attr:`RemoteRerun.dropped`: the coordinator's memory stays bounded). The child
-sends back each completed run's packed samples, which :attr:`keep` (the store) receives on a
-reader thread.
+They are queued here and written to the child's stdin by a writer thread, which takes what
+has gathered every :data:`COALESCE_S` in one write (one wake-up per interval instead of one per
+payload: at 300 robots the per-payload hand-off was 12 % of the coordinator's GIL; a slow
+recording never stalls the bus; beyond :data:`QUEUE_BYTES` of bulk payloads waiting, new ones
+are dropped and counted in :attr:`RemoteRerun.dropped`: the coordinator's memory stays
+bounded). The child sends back each completed run's packed samples, which :attr:`keep` (the
+store) receives on a reader thread.
 
 With ``--rerun off`` there is no process: :func:`recording_from_args` returns a
 :class:`CampaignRerun` on a recorder that records nothing.
@@ -24,11 +26,11 @@ import contextlib
 import json
 import logging
 import os
-import queue
 import subprocess
 import sys
 import threading
-from collections import Counter
+import time
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -43,6 +45,8 @@ log = logging.getLogger(__name__)
 #: Bytes of bulk payloads (telemetry, truth) waiting for the child beyond which new ones are
 #: dropped.
 QUEUE_BYTES = 128 << 20
+#: How long the writer lets payloads gather before one write (s): the recording lags by this.
+COALESCE_S = 0.02
 #: How long closing waits for the child to finish its file (s).
 CLOSE_TIMEOUT_S = 600.0
 _OPTIONS = (("rerun_path", "--rerun-path"), ("rerun_url", "--rerun-url"),
@@ -86,7 +90,8 @@ class RemoteRerun:
         _, path, self.grpc_url, self.viewer_url = ready
         self.path = Path(path) if path else None
         self._done = threading.Event()
-        self._queue: queue.Queue[tuple[bool, bytes] | None] = queue.Queue()
+        self._queue: deque[tuple[bool, bytes] | None] = deque()  # None: the end
+        self._wake = threading.Event()
         self._bulk = 0  # bytes of bulk frames queued, not yet written
         self._lock = threading.Lock()
         self._closed = False
@@ -109,24 +114,41 @@ class RemoteRerun:
                     self.dropped["bulk payloads over the queue limit"] += 1
                     return
                 self._bulk += len(data)
-        self._queue.put((bulk, data))
+        self._queue.append((bulk, data))
+        self._wake.set()
 
     def _write(self) -> None:
         out = self.proc.stdin
         try:
-            while (item := self._queue.get()) is not None:
-                bulk, data = item
-                if bulk:
-                    with self._lock:
-                        self._bulk -= len(data)
-                out.write(data)
-                if self._queue.empty():
-                    out.flush()
+            while self._write_gathered(out):
+                pass
         except (BrokenPipeError, ValueError, OSError):
             log.warning("the recording process is gone: nothing more is recorded")
         finally:
             with contextlib.suppress(BrokenPipeError, OSError):
                 out.close()
+
+    def _write_gathered(self, out) -> bool:
+        """Wait for payloads, let more gather for :data:`COALESCE_S`, write them all in order
+        (deque appends and pops are atomic); False once the end marker is written."""
+        self._wake.wait()
+        self._wake.clear()
+        time.sleep(COALESCE_S)  # coalescing, not synchronisation: the next set() is not lost
+        chunks, freed = [], 0
+        while self._queue:
+            item = self._queue.popleft()
+            if item is None:
+                out.write(b"".join(chunks))
+                out.flush()
+                return False
+            bulk, data = item
+            chunks.append(data)
+            freed += len(data) if bulk else 0
+        with self._lock:
+            self._bulk -= freed
+        out.write(b"".join(chunks))
+        out.flush()
+        return True
 
     def attach(self, fleet_bus) -> None:
         """Hand on every telemetry, truth and result payload of ``fleet_bus``."""
@@ -168,8 +190,9 @@ class RemoteRerun:
             if self._closed:
                 return
             self._closed = True
-        self._queue.put((False, last))
-        self._queue.put(None)
+        self._queue.append((False, last))
+        self._queue.append(None)
+        self._wake.set()
         if not self._done.wait(CLOSE_TIMEOUT_S):
             log.warning("recording: the recording process did not finish in time; stopped")
             self.proc.kill()
