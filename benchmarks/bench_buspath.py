@@ -37,6 +37,8 @@ import textwrap
 import threading
 import time
 
+import msgspec
+
 from benchmarks import Figure, benchmark
 from odocal.agent import zsession as Z
 from odocal.coordinator.fleet_bus import FleetBus
@@ -107,6 +109,15 @@ _PUBLISHER = textwrap.dedent(
 )
 
 
+class _Stamp(msgspec.Struct):
+    """The one field the ``bulk`` path's counter reads of a batch (msgspec skips the rest)."""
+
+    t_unix_s: float = 0.0
+
+
+_STAMP = msgspec.msgpack.Decoder(_Stamp)
+
+
 class _Receiver:
     """Counts what arrives and, with ``stamps``, the one-way delays (ms)."""
 
@@ -143,7 +154,10 @@ def _one(session, fb: FleetBus, path: str, kind: str, mode: str, seconds: float,
 
     rx = _Receiver()
     sub = None
-    if path == "odocal":
+    if path == "bulk":  # what the coordinator does with telemetry now: hand it on undecoded
+        hook = lambda _t, _k, data, _e: rx.got(_STAMP.decode(data).t_unix_s, 50)  # noqa: E731
+        fb.on_bulk.append(hook)
+    elif path == "odocal":
         if kind == "telemetry":
             hook = lambda b: rx.got(b.t_unix_s, len(b.t_ms))  # noqa: E731
             fb.on_telemetry.append(hook)
@@ -157,7 +171,8 @@ def _one(session, fb: FleetBus, path: str, kind: str, mode: str, seconds: float,
             rx.got(struct.unpack_from("<d", data)[0], 50 if kind == "telemetry" else 1)
 
         sub = session.declare_subscriber(f"bare/{ROBOT}/{kind}", on_sample)
-    proc = _publisher(fb_endpoint(session), path, kind, mode, seconds, count)
+    publisher = "bare" if path == "bare" else "odocal"
+    proc = _publisher(fb_endpoint(session), publisher, kind, mode, seconds, count)
     try:
         t0 = time.perf_counter()
         proc.stdin.write("go\n")
@@ -176,12 +191,21 @@ def _one(session, fb: FleetBus, path: str, kind: str, mode: str, seconds: float,
             proc.kill()
         if sub is not None:
             sub.undeclare()
+        elif path == "bulk":
+            fb.on_bulk.remove(hook)
         elif kind == "telemetry":
             fb.on_telemetry.remove(hook)
         else:
             fb.on_event.remove(hook)
     with rx.lock:
         return rx.count, rx.samples, elapsed, list(rx.delays), sent
+
+
+#: Receiving paths per message kind, bare zenoh-python last. Telemetry: ``odocal`` decodes and
+#: validates each batch in the receiver (a typed hook); ``bulk`` is what ``run-fleet`` does now,
+#: handing the payload on undecoded to the recording process (``FleetBus.on_bulk``), which
+#: decodes it there.
+PATHS = {"telemetry": ("odocal", "bulk", "bare"), "event": ("odocal", "bare")}
 
 
 def fb_endpoint(session) -> str:
@@ -202,8 +226,8 @@ def measure(quick: bool = False) -> dict:
     fb = FleetBus(session, FLEET)
     out: dict = {}
     try:
-        for kind in ("telemetry", "event"):
-            for path in ("odocal", "bare"):
+        for kind, paths in PATHS.items():
+            for path in paths:
                 rates, samples, drops = [], [], []
                 for _ in range(repeats):
                     n, s, dt, _, sent = _one(session, fb, path, kind, "flood", window, 0)
@@ -219,13 +243,17 @@ def measure(quick: bool = False) -> dict:
     finally:
         fb.close()
         Z.close_session(session)
-    for kind in ("telemetry", "event"):
-        o, b = out[f"{kind}.odocal"], out[f"{kind}.bare"]
-        out[f"{kind}.overhead"] = {
-            "throughput": statistics.median(b["msgs_per_s"]) / statistics.median(o["msgs_per_s"]),
-            "latency_median": o["latency_median_ms"] / b["latency_median_ms"],
-            "latency_p99": o["latency_p99_ms"] / b["latency_p99_ms"],
-        }
+    for kind, paths in PATHS.items():
+        b = out[f"{kind}.bare"]
+        for path in paths[:-1]:
+            o = out[f"{kind}.{path}"]
+            name = "overhead" if path == "odocal" else f"overhead_{path}"
+            out[f"{kind}.{name}"] = {
+                "throughput": statistics.median(b["msgs_per_s"])
+                / statistics.median(o["msgs_per_s"]),
+                "latency_median": o["latency_median_ms"] / b["latency_median_ms"],
+                "latency_p99": o["latency_p99_ms"] / b["latency_p99_ms"],
+            }
     return out
 
 
@@ -233,9 +261,9 @@ def measure(quick: bool = False) -> dict:
 def run(quick: bool) -> list[Figure]:
     out = measure(quick)
     figs: list[Figure] = []
-    for kind in ("telemetry", "event"):
+    for kind, paths in PATHS.items():
         qos = "DROP" if kind == "telemetry" else "BLOCK"
-        for path in ("odocal", "bare"):
+        for path in paths:
             d = out[f"{kind}.{path}"]
             prm = {"message": kind, "path": path, "qos": qos}
             figs.append(Figure("msgs_per_s", "msg/s", d["msgs_per_s"], prm))
@@ -245,11 +273,12 @@ def run(quick: bool) -> list[Figure]:
             lat = {**prm, "rate_per_s": 200, "n": d["latency_n"]}
             figs.append(Figure("latency_median", "ms", [d["latency_median_ms"]], lat, False))
             figs.append(Figure("latency_p99", "ms", [d["latency_p99_ms"]], lat, False))
-        ov = out[f"{kind}.overhead"]
         note = "odocal's cost over bare zenoh-python on the same bytes; target <= 2"
-        for name, value in ov.items():
-            figs.append(Figure(f"overhead_{name}", "ratio", [value], {"message": kind}, False,
-                               note=note))  # fmt: skip
+        for path in paths[:-1]:
+            ov = out[f"{kind}.overhead" if path == "odocal" else f"{kind}.overhead_{path}"]
+            for name, value in ov.items():
+                figs.append(Figure(f"overhead_{name}", "ratio", [value],
+                                   {"message": kind, "path": path}, False, note=note))  # fmt: skip
     return figs
 
 
