@@ -79,6 +79,17 @@ def _die_with_parent() -> None:
         pass
 
 
+#: The Zenoh lease between the coordinator and its simulated fleet (ms; Zenoh's default is
+#: 10 s). A peer that hears nothing from the other for its lease closes the link, and every
+#: robot behind it "leaves the bus". A fleet that saturates this machine starves the
+#: coordinator's receiving thread long enough for that (1,000 robots on 2 cores: bursts of up
+#: to 200 robots lost at once, 9 robots failed their runs three times); both ends are on this
+#: machine and a killed process is seen at once (its socket closes), so the long lease costs
+#: nothing but the detection of a frozen simulator.
+SIM_LEASE_MS = 60_000
+SIM_LEASE_CFG = f"transport/link/tx/lease:{SIM_LEASE_MS}"
+
+
 class SimFleetProcess:
     """``odocal-sim run --scenario FILE`` as a child process, connected to the coordinator
     (``hands_off``: ``--hands-off``, every run on the station and the robots placed once;
@@ -115,6 +126,8 @@ class SimFleetProcess:
             str(child_end),
             *(["--hands-off"] if hands_off else []),
             *(["--shard", shard] if shard else []),
+            "--cfg",
+            SIM_LEASE_CFG,
         ]
         # its own session: a Ctrl-C in the terminal reaches the coordinator only, which stops
         # the campaign in order and then the simulator

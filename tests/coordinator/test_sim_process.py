@@ -27,3 +27,12 @@ def test_a_scenario_without_robots_is_refused_before_anything_starts(tmp_path, c
     assert main(["run-fleet", "--sim", "reference", "--out-dir", str(out)]) == 2
     err = capsys.readouterr().err
     assert "reference.toml: no robot to simulate" in err and err.count("\n") == 1
+
+
+def test_the_simulated_fleets_lease_is_a_valid_zenoh_setting() -> None:
+    # run-fleet --sim gives both its own session and every odocal-sim child this key
+    from odocal.agent import zsession
+    from odocal.coordinator.sim_process import SIM_LEASE_CFG, SIM_LEASE_MS
+
+    config = zsession.make_config(listen=[], connect=[], cfg=[SIM_LEASE_CFG])
+    assert int(config.get_json("transport/link/tx/lease")) == SIM_LEASE_MS > 10_000
