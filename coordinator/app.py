@@ -31,7 +31,7 @@ from odocal.coordinator.recording.remote import RemoteRerun, recording_from_args
 from odocal.coordinator.results.document import write_results
 from odocal.coordinator.results.report import write_report
 from odocal.coordinator.sim_process import (
-    SIM_LEASE_CFG,
+    SIM_LINK_CFG,
     ShardedSimFleet,
     scenario_truths,
     sim_scenario,
@@ -77,7 +77,7 @@ def _bus_config(args):
         listen=args.listen or ["tcp/127.0.0.1:0"],
         connect=args.connect or [],
         config_file=args.config,
-        cfg=[SIM_LEASE_CFG, *(args.cfg or [])],
+        cfg=[SIM_LINK_CFG, *(args.cfg or [])],
     )
 
 

@@ -79,15 +79,17 @@ def _die_with_parent() -> None:
         pass
 
 
-#: The Zenoh lease between the coordinator and its simulated fleet (ms; Zenoh's default is
-#: 10 s). A peer that hears nothing from the other for its lease closes the link, and every
-#: robot behind it "leaves the bus". A fleet that saturates this machine starves the
-#: coordinator's receiving thread long enough for that (1,000 robots on 2 cores: bursts of up
-#: to 200 robots lost at once, 9 robots failed their runs three times); both ends are on this
-#: machine and a killed process is seen at once (its socket closes), so the long lease costs
-#: nothing but the detection of a frozen simulator.
-SIM_LEASE_MS = 60_000
-SIM_LEASE_CFG = f"transport/link/tx/lease:{SIM_LEASE_MS}"
+#: How long a reliable (``BLOCK``) publication may wait for room in a link's transmit queue
+#: before Zenoh closes the link (µs; Zenoh's default is 5 s), between the coordinator and its
+#: simulated fleet. When it closes, every robot behind the link "leaves the bus" at once. A
+#: fleet that saturates this machine keeps the coordinator's receiving thread behind for longer
+#: than 5 s (1,000 robots on 2 cores: bursts of up to 200 robots lost at once, 9 to 427 robots
+#: failed their runs three times); both ends are on this machine, so waiting costs nothing but
+#: time. (A longer lease did not help: it is not the lease that closes these links.)
+SIM_BLOCK_WAIT_US = 60_000_000
+SIM_LINK_CFG = (
+    f"transport/link/tx/queue/congestion_control/block/wait_before_close:{SIM_BLOCK_WAIT_US}"
+)
 
 
 class SimFleetProcess:
@@ -127,7 +129,7 @@ class SimFleetProcess:
             *(["--hands-off"] if hands_off else []),
             *(["--shard", shard] if shard else []),
             "--cfg",
-            SIM_LEASE_CFG,
+            SIM_LINK_CFG,
         ]
         # its own session: a Ctrl-C in the terminal reaches the coordinator only, which stops
         # the campaign in order and then the simulator

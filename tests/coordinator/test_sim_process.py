@@ -29,10 +29,11 @@ def test_a_scenario_without_robots_is_refused_before_anything_starts(tmp_path, c
     assert "reference.toml: no robot to simulate" in err and err.count("\n") == 1
 
 
-def test_the_simulated_fleets_lease_is_a_valid_zenoh_setting() -> None:
+def test_the_simulated_fleets_link_setting_is_a_valid_zenoh_setting() -> None:
     # run-fleet --sim gives both its own session and every odocal-sim child this key
     from odocal.agent import zsession
-    from odocal.coordinator.sim_process import SIM_LEASE_CFG, SIM_LEASE_MS
+    from odocal.coordinator.sim_process import SIM_BLOCK_WAIT_US, SIM_LINK_CFG
 
-    config = zsession.make_config(listen=[], connect=[], cfg=[SIM_LEASE_CFG])
-    assert int(config.get_json("transport/link/tx/lease")) == SIM_LEASE_MS > 10_000
+    config = zsession.make_config(listen=[], connect=[], cfg=[SIM_LINK_CFG])
+    key = "transport/link/tx/queue/congestion_control/block/wait_before_close"
+    assert int(config.get_json(key)) == SIM_BLOCK_WAIT_US > 5_000_000
