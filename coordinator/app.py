@@ -30,12 +30,7 @@ from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.recording.remote import RemoteRerun, recording_from_args
 from odocal.coordinator.results.document import write_results
 from odocal.coordinator.results.report import write_report
-from odocal.coordinator.sim_process import (
-    SIM_LINK_CFG,
-    ShardedSimFleet,
-    scenario_truths,
-    sim_scenario,
-)
+from odocal.coordinator.sim_process import ShardedSimFleet, scenario_truths, sim_scenario
 from odocal.coordinator.store import Store
 
 log = logging.getLogger(__name__)
@@ -77,7 +72,7 @@ def _bus_config(args):
         listen=args.listen or ["tcp/127.0.0.1:0"],
         connect=args.connect or [],
         config_file=args.config,
-        cfg=[SIM_LINK_CFG, *(args.cfg or [])],
+        cfg=args.cfg,
     )
 
 

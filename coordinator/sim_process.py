@@ -79,19 +79,6 @@ def _die_with_parent() -> None:
         pass
 
 
-#: How long a reliable (``BLOCK``) publication may wait for room in a link's transmit queue
-#: before Zenoh closes the link (µs; Zenoh's default is 5 s), between the coordinator and its
-#: simulated fleet. When it closes, every robot behind the link "leaves the bus" at once. A
-#: fleet that saturates this machine keeps the coordinator's receiving thread behind for longer
-#: than 5 s (1,000 robots on 2 cores: bursts of up to 200 robots lost at once, 9 to 427 robots
-#: failed their runs three times); both ends are on this machine, so waiting costs nothing but
-#: time. (A longer lease did not help: it is not the lease that closes these links.)
-SIM_BLOCK_WAIT_US = 60_000_000
-SIM_LINK_CFG = (
-    f"transport/link/tx/queue/congestion_control/block/wait_before_close:{SIM_BLOCK_WAIT_US}"
-)
-
-
 class SimFleetProcess:
     """``odocal-sim run --scenario FILE`` as a child process, connected to the coordinator
     (``hands_off``: ``--hands-off``, every run on the station and the robots placed once;
@@ -128,8 +115,6 @@ class SimFleetProcess:
             str(child_end),
             *(["--hands-off"] if hands_off else []),
             *(["--shard", shard] if shard else []),
-            "--cfg",
-            SIM_LINK_CFG,
         ]
         # its own session: a Ctrl-C in the terminal reaches the coordinator only, which stops
         # the campaign in order and then the simulator

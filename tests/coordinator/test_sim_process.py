@@ -27,13 +27,3 @@ def test_a_scenario_without_robots_is_refused_before_anything_starts(tmp_path, c
     assert main(["run-fleet", "--sim", "reference", "--out-dir", str(out)]) == 2
     err = capsys.readouterr().err
     assert "reference.toml: no robot to simulate" in err and err.count("\n") == 1
-
-
-def test_the_simulated_fleets_link_setting_is_a_valid_zenoh_setting() -> None:
-    # run-fleet --sim gives both its own session and every odocal-sim child this key
-    from odocal.agent import zsession
-    from odocal.coordinator.sim_process import SIM_BLOCK_WAIT_US, SIM_LINK_CFG
-
-    config = zsession.make_config(listen=[], connect=[], cfg=[SIM_LINK_CFG])
-    key = "transport/link/tx/queue/congestion_control/block/wait_before_close"
-    assert int(config.get_json(key)) == SIM_BLOCK_WAIT_US > 5_000_000
