@@ -1,5 +1,6 @@
 """Shared constants and helpers of the integration tests."""
 
+import contextlib
 import queue
 import time
 
@@ -32,3 +33,24 @@ def wait_for(q: queue.Queue, pred, timeout: float = 30.0):
         if pred(item):
             return item
     raise AssertionError("timed out waiting on the bus")
+
+
+@contextlib.contextmanager
+def progress_watcher(endpoint: str, fleet: str = "e2e"):
+    """A bystander on ``campaign/<cid>/progress``: a queue of CampaignProgress (it dials the
+    coordinator until it is up)."""
+    from odocal.agent import zsession
+    from odocal.schemas import bus
+    from odocal.schemas.keys import Keys
+
+    progress: queue.Queue = queue.Queue()
+    watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
+    sub = watcher.declare_subscriber(
+        Keys(fleet).all_progress(),
+        lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
+    )
+    try:
+        yield progress
+    finally:
+        sub.undeclare()
+        zsession.close_session(watcher)

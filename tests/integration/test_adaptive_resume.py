@@ -10,9 +10,7 @@ bus watches ``campaign/<cid>/progress`` and sends SIGINT when a robot reaches ``
 
 from __future__ import annotations
 
-import contextlib
 import json
-import queue
 import signal
 import socket
 import sqlite3
@@ -20,11 +18,9 @@ import subprocess
 import sys
 
 import pytest
-from tests_support import wait_for
+from tests_support import progress_watcher, wait_for
 
-from odocal.agent import zsession
 from odocal.schemas import bus
-from odocal.schemas.keys import Keys
 
 TARGETS = "radius=0.006,half_wheelbase=0.04"
 
@@ -33,22 +29,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-@contextlib.contextmanager
-def _progress_watcher(endpoint: str):
-    """A bystander on ``campaign/<cid>/progress``: a queue of CampaignProgress."""
-    progress: queue.Queue = queue.Queue()
-    watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
-    sub = watcher.declare_subscriber(
-        Keys("e2e").all_progress(),
-        lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
-    )
-    try:
-        yield progress
-    finally:
-        sub.undeclare()
-        zsession.close_session(watcher)
 
 
 def _cmd(out, *extra: str) -> list[str]:
@@ -63,9 +43,20 @@ def _runs(db) -> dict[str, tuple[str, str, bytes | None]]:
     return {r: (rid, s, res) for r, rid, s, res in rows}
 
 
+def _unfinished_s(runs: dict, rid: str) -> float:
+    """Robot seconds of ``rid``'s runs that did not complete but were driven (the run the stop
+    interrupted): results.json's robot time counts them, the adaptive record's driving not."""
+    ms = 0
+    for owner, status, payload in runs.values():
+        if owner == rid and status != "completed" and payload:
+            r = bus.decode(payload, bus.RunResult)
+            ms += r.t_end_ms - r.t_start_ms if r.t_start_ms >= 0 and r.t_end_ms >= 0 else 0
+    return ms / 1000.0
+
+
 def _stop_in_post(out) -> tuple[subprocess.CompletedProcess, str]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    with _progress_watcher(endpoint) as progress:
+    with progress_watcher(endpoint) as progress:
         proc = subprocess.Popen(
             _cmd(out, "--listen", endpoint), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             text=True,
@@ -117,7 +108,8 @@ def test_a_stopped_adaptive_campaign_resumes_from_its_completed_runs(tmp_path) -
         assert all("expected_gain" in e for e in a["runs"] if e["why"] == "design")
         completed = [k for k, v in after.items() if v[0] == rid and v[1] == "completed"]
         assert len(a["runs"]) == len(completed) == r["runs"]["completed"]
-        assert a["driving_s"]["total"] == pytest.approx(r["robot_time_s"], abs=0.5)
+        driven = a["driving_s"]["total"] + _unfinished_s(after, rid)
+        assert driven == pytest.approx(r["robot_time_s"], abs=0.5), (rid, a["driving_s"])
         assert a["stop"] == "targets met" and a["targets_met"], (rid, a["stop"])
     with sqlite3.connect(store) as c:
         versions = c.execute(

@@ -7,9 +7,7 @@ resume command, no robot or run marked failed, and the resumed campaign calibrat
 
 from __future__ import annotations
 
-import contextlib
 import os
-import queue
 import select
 import signal
 import socket
@@ -19,11 +17,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from tests_support import SCENARIO_TWO, SHORT, wait_for
-
-from odocal.agent import zsession
-from odocal.schemas import bus
-from odocal.schemas.keys import Keys
+from tests_support import SCENARIO_TWO, SHORT, progress_watcher, wait_for
 
 
 def _free_port() -> int:
@@ -37,28 +31,11 @@ def _cmd(tmp_path, *extra: str) -> list[str]:
             "--out", str(tmp_path / "out"), "--rerun", "off", "--fleet", "e2e", *extra]  # fmt: skip
 
 
-@contextlib.contextmanager
-def _progress_watcher(endpoint: str):
-    """A bystander on ``campaign/<cid>/progress``: a queue of CampaignProgress (it dials the
-    coordinator until it is up)."""
-    progress: queue.Queue = queue.Queue()
-    watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
-    sub = watcher.declare_subscriber(
-        Keys("e2e").all_progress(),
-        lambda s: progress.put(bus.decode(s.payload.to_bytes(), bus.CampaignProgress)),
-    )
-    try:
-        yield progress
-    finally:
-        sub.undeclare()
-        zsession.close_session(watcher)
-
-
 def _stop_midway(tmp_path, sig: signal.Signals) -> tuple[subprocess.CompletedProcess, str]:
     scenario = tmp_path / "fleet.toml"
     scenario.write_text(SCENARIO_TWO)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    with _progress_watcher(endpoint) as progress:
+    with progress_watcher(endpoint) as progress:
         proc = subprocess.Popen(
             _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -116,7 +93,7 @@ def test_a_sigkilled_coordinator_leaves_no_simulator_behind(tmp_path) -> None:
     scenario = tmp_path / "fleet.toml"
     scenario.write_text(SCENARIO_TWO)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    with _progress_watcher(endpoint) as progress:
+    with progress_watcher(endpoint) as progress:
         cmd = _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT)
         proc = subprocess.Popen(cmd)
         try:
