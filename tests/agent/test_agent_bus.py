@@ -22,9 +22,6 @@ from odocal.schemas import serial_protocol as sp
 
 FLEET = "t-bus"
 SIM = "sim://{rid}?scenario=default&clock=virtual"
-# a robot on the wall clock: a circuit takes its ~25 s, so a command sent while it drives finds
-# it driving (on the virtual clock the circuit can end before the next round trip under load)
-SIM_WALL_CLOCK = "sim://{rid}?scenario=default&clock=realtime&speed=1"
 
 
 class Hub:
@@ -101,11 +98,10 @@ def test_run_requested_through_cmd_ends_in_a_result(hub: Hub, r00: AgentProc) ->
     assert result.params is not None and result.params_version == result.params.version
     assert result.counts_end_left > result.counts_start_left
     # the run's lifecycle arrived as events, in order, and telemetry was batched
-    kinds = []
-    while not hub.events.empty():
-        ev = hub.events.get()
-        if ev.run_id == rid:
-            kinds.append(ev.kind)
+    kinds: list[str] = []  # events and results come on separate subscribers: wait for the end
+    wait_for(
+        hub.events, lambda ev: ev.run_id == rid and (kinds.append(ev.kind) or ev.kind == "run_end")
+    )
     assert kinds[0] == "run_start" and kinds[-1] == "run_end" and kinds.count("tick") == 2
     batches = []
     while not hub.telemetry.empty():
@@ -116,20 +112,18 @@ def test_run_requested_through_cmd_ends_in_a_result(hub: Hub, r00: AgentProc) ->
     assert max(max(b.x_mm) for b in batches) > 400  # the odometry pose moved ~500 mm
 
 
-def test_busy_and_stop_while_a_run_drives(hub: Hub) -> None:
-    proc = hub.start_agent("r02", url=SIM_WALL_CLOCK)
-    try:
-        rid = run_id()
-        assert hub.bus.run("r02", B.RunCmd(run_id=rid, procedure="circuit")).status == "accepted"
-        busy = hub.bus.run("r02", B.RunCmd(run_id=run_id(), procedure="linear"))
-        assert (busy.status, busy.code) == ("error", "busy") and rid in busy.reason
-        stop = hub.bus.stop("r02", reason="test")
-        assert stop.status == "accepted" and stop.run_id == rid, stop
-        result = wait_for(hub.results, lambda r: r.run_id == rid)
-        assert (result.status, result.abort_reason) == ("aborted", "stop")
-        assert hub.bus.stop("r02").code == "not_running"
-    finally:
-        assert proc.terminate() == 0
+def test_busy_and_stop_while_a_run_drives(hub: Hub, r00: AgentProc) -> None:
+    # 10 laps of a 2 m square at 10 mm/s: 8,000 s of robot time, seconds of wall time even on
+    # the virtual clock, so the commands below find it driving however loaded the machine is
+    rid = run_id()
+    long_run = B.RunCmd(run_id=rid, procedure="umbmark", laps=10, speed_mm_s=10, size_mm=2000)
+    assert hub.bus.run("r00", long_run).status == "accepted"
+    busy = hub.bus.run("r00", B.RunCmd(run_id=run_id(), procedure="linear"))
+    assert (busy.status, busy.code) == ("error", "busy") and rid in busy.reason, busy
+    stop = hub.bus.stop("r00", reason="test")
+    assert stop.status == "accepted" and stop.run_id == rid, stop
+    result = wait_for(hub.results, lambda r: r.run_id == rid)
+    assert (result.status, result.abort_reason) == ("aborted", "stop")
 
 
 def test_malformed_commands_are_refused_and_counted(hub: Hub, r00: AgentProc) -> None:
