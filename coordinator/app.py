@@ -30,7 +30,12 @@ from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.recording.remote import RemoteRerun, recording_from_args
 from odocal.coordinator.results.document import write_results
 from odocal.coordinator.results.report import write_report
-from odocal.coordinator.sim_process import ShardedSimFleet, scenario_truths, sim_scenario
+from odocal.coordinator.sim_process import (
+    ShardedSimFleet,
+    default_shards,
+    scenario_truths,
+    sim_scenario,
+)
 from odocal.coordinator.store import Store
 
 log = logging.getLogger(__name__)
@@ -198,9 +203,8 @@ def _run_fleet(args) -> int:
         if scenario is not None:
             truths = scenario_truths(scenario)
             wanted = wanted or sorted(truths)
-            sim = _start_simulator(
-                scenario, fleet, endpoints, out_dir, config.hands_off, args.sim_shards
-            )
+            shards = args.sim_shards or default_shards(len(truths))
+            sim = _start_simulator(scenario, fleet, endpoints, out_dir, config.hands_off, shards)
             stack.callback(sim.stop)
         if args.resume and not wanted:
             wanted = [r["robot_id"] for r in store.robots(cid)]

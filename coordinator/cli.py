@@ -77,8 +77,9 @@ def _run_fleet_options(p) -> None:
         help="start a simulated fleet on loopback: a scenario file, a packaged scenario's name "
         "(seed-fleet, default, large: odocal-sim scenarios lists them) or N default robots",
     )
-    g.add_argument("--sim-shards", type=int, default=1, metavar="S",
-                   help="--sim: the fleet in S processes (odocal-sim run --shard k/S)")  # fmt: skip
+    g.add_argument("--sim-shards", type=int, default=None, metavar="S",
+                   help="--sim: the fleet in S processes (odocal-sim run --shard k/S; default "
+                   "one per 50 robots, at most one per core)")  # fmt: skip
     g.add_argument("--resume", metavar="CAMPAIGN", help="continue a campaign from the store")
     _campaign_options(p.add_argument_group("campaign (defaults: the seed's)"))
     o = p.add_argument_group("output")

@@ -145,6 +145,18 @@ class SimFleetProcess:
         os.close(self.lifeline)
 
 
+#: ``--sim-shards`` by default: a simulator process per this many robots, at most one per core.
+ROBOTS_PER_SHARD = 50
+
+
+def default_shards(robots: int, cores: int | None = None) -> int:
+    """Simulator processes for a fleet of ``robots``: one per :data:`ROBOTS_PER_SHARD`, at most
+    one per core (``os.cpu_count()``). The results do not depend on it: every robot draws from
+    streams keyed by its place in the scenario (:mod:`odocal.simswarm.streams`)."""
+    cores = (os.cpu_count() or 1) if cores is None else cores
+    return max(1, min(cores, robots // ROBOTS_PER_SHARD))
+
+
 class ShardedSimFleet:
     """One simulated fleet in ``shards`` processes, ``odocal-sim run --shard k/N`` for
     k = 1..N, each logging to ``OUT/sim-k.log`` (one process: ``OUT/sim.log``)."""

@@ -126,10 +126,14 @@ class Fleet(FirmwareHooks):
     ) -> None:
         self.scenario = scenario
         self.hands_off = hands_off
-        self.truths = scenario.robots()
-        if robots is not None:
-            chosen = set(robots)
-            self.truths = [t for t in self.truths if t.id in chosen]
+        everyone = scenario.robots()
+        chosen = None if robots is None else set(robots)
+        #: each simulated robot's index in the whole scenario: its random streams are keyed by
+        #: it, so a robot draws the same in a shard as in the whole fleet
+        self.scenario_index = [
+            k for k, t in enumerate(everyone) if chosen is None or t.id in chosen
+        ]
+        self.truths = [everyone[k] for k in self.scenario_index]
         self.ids = [t.id for t in self.truths]
         self.index = {rid: i for i, rid in enumerate(self.ids)}
         n = self.n = len(self.ids)
@@ -151,7 +155,11 @@ class Fleet(FirmwareHooks):
         )
         self.tracks = tracks_from_scenario(scenario, self.operator.print_scales())
         self.physics: Physics = physics_from_truths(
-            self.truths, PhysicsConfig.from_scenario(scenario), scenario.rng(PHYSICS_AT_LOAD)
+            self.truths,
+            PhysicsConfig.from_scenario(scenario),
+            scenario.rng(PHYSICS_AT_LOAD),
+            self.scenario_index,
+            len(everyone),
         )
         self.sensor_noise = DrawBlocks(n, SENSOR_BLOCK, SN.N_SENSORS)
         self.geometry = geometry_from_scenario(scenario)
@@ -159,7 +167,8 @@ class Fleet(FirmwareHooks):
             ambient_sd_run=scenario.noise.ambient_offset_sd, noise_sd=scenario.noise.sensor_noise
         )
         self.sensors = SN.LineSensors(self.tracks, self.geometry, response)
-        self.placements = Placements(self.operator.lighting(self.sensors, n))
+        lit = self.operator.lighting(self.sensors, len(everyone))  # the whole fleet's, as above
+        self.placements = Placements(SN.Lighting(*(a[self.scenario_index] for a in lit)))
         self.firmware = Firmware(
             self.ids, FirmwareConfig.from_scenario(scenario), scenario.nominal_params(), self
         )
@@ -257,6 +266,7 @@ class Fleet(FirmwareHooks):
         Hands-off, a robot already on the station stays where it is unless the run waits for
         button A."""
         r, seed = int(self.run_ordinal[i]), self.scenario.seed
+        key = self.scenario_index[i]
         self.run_ordinal[i] = r + 1
         ph, motion = self.physics, self.scenario.motion
         ph.spin_down(i, motion.physics_dt_ms / 1000.0, motion.substeps)
@@ -266,7 +276,7 @@ class Fleet(FirmwareHooks):
         k = STATION if self.hands_off else TRACK_OF_PROCEDURE[sp.Procedure(procedure)]
         nominal = nominal_start(self.tracks[k], procedure, direction)
         place = not self.hands_off or bool(run.start_on_button) or not self.placed[i]
-        rng = run_stream(seed, OPERATOR, i, r)
+        rng = run_stream(seed, OPERATOR, key, r)
         if place:
             pose, lighting = self.operator.prepare_run(i, nominal, self.sensors, rng)
         else:
@@ -277,8 +287,8 @@ class Fleet(FirmwareHooks):
         if place:
             ph.place(i, pose[0], pose[1], pose[2])
             self.placed[i] = True
-        ph.start_run(i, run_stream(seed, SLIP, i, r), run_stream(seed, GLITCH, i, r))
-        self.sensor_noise.start(i, run_stream(seed, SENSOR_NOISE, i, r))
+        ph.start_run(i, run_stream(seed, SLIP, key, r), run_stream(seed, GLITCH, key, r))
+        self.sensor_noise.start(i, run_stream(seed, SENSOR_NOISE, key, r))
         if place:
             self.placements.light(i, lighting)
         if run.start_on_button:

@@ -68,6 +68,7 @@ along :math:`\theta + \Delta\theta/2`. The sinc is evaluated by its Taylor serie
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import msgspec
 import numba
@@ -149,6 +150,9 @@ class Physics:
     rng
         The encoder phases and first slip draws come from it, and each robot's slip and glitch
         streams are spawned from it until :meth:`start_run` gives the robot its run's.
+    rows, of
+        These are robots ``rows`` of a fleet of ``of`` (a shard): ``rng`` draws for all ``of``,
+        these rows are kept, so each robot starts as in the whole fleet (default: all ``n``).
 
     Attributes
     ----------
@@ -170,10 +174,17 @@ class Physics:
         motor_gain: ArrayLike,
         config: PhysicsConfig,
         rng: np.random.Generator,
+        rows: Sequence[int] | None = None,
+        of: int | None = None,
     ) -> None:
         self.radius = np.array(radius_mm, dtype=float).reshape(2, -1)
         n = self.radius.shape[1]
         self.n = n
+        if rows is None:
+            rows, of = range(n), n
+        elif len(rows) != n or of is None or not all(0 <= r < of for r in rows):
+            raise ValueError(f"rows must be {n} distinct indices below of={of}, got {rows!r}")
+        rows = np.asarray(rows, dtype=np.intp)
         self.half_wheelbase = np.broadcast_to(np.asarray(half_wheelbase_mm, float), (n,)).copy()
         self.counts_per_rev = np.broadcast_to(np.asarray(counts_per_rev, float), (n,)).copy()
         gain = np.broadcast_to(np.asarray(motor_gain, float), (2, n))
@@ -187,16 +198,17 @@ class Physics:
         self.x, self.y, self.theta = self.q[0], self.q[1], self.q[2]
         self._consts: dict[tuple[float, int], tuple] = {}
         self.omega = np.zeros((2, n))
-        self.enc = rng.random((2, n))
+        self.enc = rng.random((2, of))[:, rows]
         self._glitch = np.zeros((2, n), dtype=np.int64)
         self.path_mm = np.zeros((2, n))
-        self._slip_z = rng.standard_normal((2, n))
+        self._slip_z = rng.standard_normal((2, of))[:, rows]
         self._slip_travel = np.zeros((2, n))
         self.slip_draws = DrawBlocks(n, SLIP_BLOCK)
         self.glitch_draws = DrawBlocks(n, GLITCH_BLOCK, kind="uniform")
-        for i, (slip, glitch) in enumerate(zip(*[iter(rng.spawn(2 * n))] * 2, strict=True)):
-            self.slip_draws.start(i, slip)
-            self.glitch_draws.start(i, glitch)
+        streams = rng.spawn(2 * of)
+        for i, r in enumerate(rows.tolist()):
+            self.slip_draws.start(i, streams[2 * r])
+            self.glitch_draws.start(i, streams[2 * r + 1])
         self.t = 0.0
 
     # --- state access ------------------------------------------------------------------------
@@ -463,9 +475,14 @@ def _edge_age(enc, omega, cpr_2pi, max_age, out):
 
 
 def physics_from_truths(
-    truths: list[S.RobotTruth], config: PhysicsConfig, rng: np.random.Generator
+    truths: list[S.RobotTruth],
+    config: PhysicsConfig,
+    rng: np.random.Generator,
+    rows: Sequence[int] | None = None,
+    of: int | None = None,
 ) -> Physics:
-    """A :class:`Physics` for a scenario's robots (:func:`odocal.schemas.scenario.robot_truths`)."""
+    """A :class:`Physics` for a scenario's robots (:func:`odocal.schemas.scenario.robot_truths`);
+    ``rows``/``of``: these are the robots at ``rows`` of a scenario of ``of`` (a shard)."""
     radius = np.array(
         [[t.wheel_radius_left_mm for t in truths], [t.wheel_radius_right_mm for t in truths]]
     )
@@ -477,4 +494,6 @@ def physics_from_truths(
         gain,
         config,
         rng,
+        rows,
+        of,
     )

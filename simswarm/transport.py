@@ -104,10 +104,9 @@ class FleetHost:
         self.quantum_steps = q // control_ms
         self._lock = threading.RLock()
         self.cond = threading.Condition(self._lock)
-        seed = scenario.seed if fault_seed is None else fault_seed
-        self.links = [
-            UsbLink(i, rid, fault_rng(seed, i), self._lock) for i, rid in enumerate(self.fleet.ids)
-        ]
+        seed, ids = scenario.seed if fault_seed is None else fault_seed, self.fleet.ids
+        at = self.fleet.scenario_index  # fault streams keyed like every other stream
+        self.links = [UsbLink(i, r, fault_rng(seed, at[i]), self._lock) for i, r in enumerate(ids)]
         self._open = 0  # virtual clock: ports open ...
         self._waiting = 0  # ... and, of them, readers blocked until the clock moves
         self._awaiting: dict[UsbLink, int] = {}  # written to, reply due by this step

@@ -41,7 +41,14 @@ from odocal.coordinator.campaign.plan import (
 )
 from odocal.coordinator.campaign.progress import Progress
 from odocal.coordinator.campaign.result_check import result_problem
-from odocal.coordinator.campaign.retry import COMPLETED, Outcome, RetryBudget, failed, refused
+from odocal.coordinator.campaign.retry import (
+    COMPLETED,
+    Outcome,
+    RetryBudget,
+    failed,
+    lost,
+    refused,
+)
 from odocal.coordinator.campaign.track_pool import TrackPool, TrackSlot
 from odocal.coordinator.estimation.estimate import estimate_all
 from odocal.coordinator.estimation.inputs import StoredRun, robot_runs
@@ -320,6 +327,8 @@ class CampaignRunner:
                 log.warning("%s: %s; not an attempt, retrying", spec.run_id, outcome.reason)
             if outcome.kind == "refused":
                 self._after_refusal(spec, outcome, costly)
+            elif outcome.kind == "lost" and not costly:
+                self._after_loss(spec, outcome)
             starts.failed(spec, outcome)
         last = budget.last.reason if budget.last else ""
         self.store.abort_run(spec.run_id, last, final=True)
@@ -347,7 +356,7 @@ class CampaignRunner:
                 run_id, rid, self.cfg.run_timeout_s, serial_run_id=reply.serial_run_id or None
             )
         except RobotLost as exc:
-            return failed(str(exc))
+            return lost(str(exc))
         if result is None:
             self.bus.stop(rid, "coordinator: run timed out")
             self.bus.wait_idle(rid, 30.0)
@@ -395,6 +404,19 @@ class CampaignRunner:
                 f"{spec.run_id}: {outcome.reason}, and not back within "
                 f"{self.reconnect_timeout_s:.0f} s"
             )
+
+    def _after_loss(self, spec: RunSpec, outcome: Outcome) -> None:
+        """The agent left the bus mid-run: wait for it to come back, then stop the robot (it
+        may still be driving the lost try) and wait until it is idle."""
+        rid = spec.robot_id
+        if not self._wait_reachable(rid, self.reconnect_timeout_s):
+            self.check_stop()
+            raise RobotFailed(
+                f"{spec.run_id}: {outcome.reason}, and not back within "
+                f"{self.reconnect_timeout_s:.0f} s"
+            )
+        self.bus.stop(rid, "coordinator: the link was lost during the run")
+        self.bus.wait_idle(rid, 30.0)
 
     def _wait_reachable(self, rid: str, timeout: float) -> bool:
         """Until the robot's agent answers ``info`` with its serial link connected."""

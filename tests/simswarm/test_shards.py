@@ -13,6 +13,7 @@ import pytest
 import serial
 
 from odocal.schemas import scenario as S
+from odocal.schemas import serial_protocol as sp
 from odocal.simswarm import transport
 from odocal.simswarm.busfleet import sim_url
 from odocal.simswarm.fleet import Fleet
@@ -39,6 +40,32 @@ def test_every_robot_is_in_exactly_one_shard_with_its_own_truth():
     for bad in ("0/2", "3/2", "a/b", "2"):
         with pytest.raises(serial.SerialException):
             parse_shard(bad)
+
+
+def _runs_of(fleet: Fleet, robot: str, procedures: tuple[int, ...]) -> list[list]:
+    """``robot``'s messages in its first runs, driven alone from a fresh fleet (run ids equal
+    whatever the robot's index in ``fleet``)."""
+    i = fleet.robot(robot)
+    return [
+        fleet.run_procedure([robot], procedure=p, run_id=10 * (k + 1) - i)[i]
+        for k, p in enumerate(procedures)
+    ]
+
+
+def test_a_robot_runs_the_same_in_its_shard_as_in_the_whole_fleet():
+    """Every draw is keyed by the robot's place in the scenario (not in its shard): sharding
+    is a performance choice only, the results do not change with it."""
+    sc = S.parse_scenario(SCENARIO)
+    procedures = (sp.Procedure.LINEAR, sp.Procedure.UMBMARK)
+    for robot, shard in (("r04", "2/3"), ("r06", "1/2")):
+        whole = _runs_of(Fleet(sc), robot, procedures)
+        part_fleet = Fleet(sc, robots=shard_ids(Fleet(sc).ids, shard))
+        assert part_fleet.robot(robot) != Fleet(sc).robot(robot)  # another index in its shard
+        part = _runs_of(part_fleet, robot, procedures)
+        assert [len(m) for m in part] == [len(m) for m in whole] and len(whole[0]) > 10
+        assert part == whole
+        results = [m for m in whole[1] if isinstance(m, sp.Result)]
+        assert results and results[0].status == sp.RunStatus.OK
 
 
 def test_a_shards_port_opens_only_its_robots(tmp_path):
@@ -70,3 +97,12 @@ def test_run_fleet_calibrates_a_fleet_simulated_in_two_processes(tmp_path):
     assert len(results["robots"]) == 4
     logs = [(tmp_path / "out" / f"sim-{k}.log").read_text() for k in (1, 2)]
     assert "2 robots on" in logs[0] and "r00 r02" in logs[0] and "r01 r03" in logs[1]
+
+
+def test_run_fleet_shards_by_fleet_size_and_cores():
+    from odocal.coordinator.sim_process import ROBOTS_PER_SHARD, default_shards
+
+    assert default_shards(1, cores=8) == 1 and default_shards(ROBOTS_PER_SHARD - 1, cores=8) == 1
+    assert default_shards(2 * ROBOTS_PER_SHARD, cores=8) == 2
+    assert default_shards(1000, cores=2) == 2 and default_shards(1000, cores=1) == 1
+    assert default_shards(100) >= 1

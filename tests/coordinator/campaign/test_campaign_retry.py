@@ -7,6 +7,7 @@ from odocal.coordinator.campaign.retry import (
     FREE_REFUSALS,
     RetryBudget,
     failed,
+    lost,
     refused,
 )
 
@@ -30,6 +31,20 @@ def test_refusals_before_the_start_are_free_up_to_the_limit(code: str) -> None:
     assert budget.charge(refused(code, "x")) is True  # past the limit they cost attempts too
     assert budget.charge(refused(code, "x")) is True
     assert budget.exhausted
+
+
+def test_a_run_whose_agent_left_the_bus_is_free_up_to_the_same_limit() -> None:
+    """The link failed, not the robot: free like a refusal, and sharing its limit."""
+    budget = RetryBudget(1)
+    outcome = lost("r03 left the bus")
+    assert outcome.free and not outcome.never_started and not outcome.robot_away
+    for _ in range(FREE_REFUSALS - 1):
+        assert budget.charge(outcome) is False
+    assert budget.charge(refused("timeout", "x")) is False  # the last free one
+    assert budget.attempts == 0 and not budget.exhausted
+    assert budget.charge(outcome) is True
+    assert budget.exhausted and budget.last.reason == "r03 left the bus"
+    assert not failed("aborted: line_lost").free
 
 
 def test_a_refusal_that_says_the_request_is_wrong_costs_an_attempt() -> None:
