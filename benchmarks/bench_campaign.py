@@ -300,14 +300,18 @@ def measure(
     rerun: str = "save",
     parts: bool = True,
     stop_after_runs: bool = False,
-    shards: int = 1,
+    shards: int | None = None,
 ) -> dict:
-    """One campaign (the simulated fleet in ``shards`` processes) and (``parts``) the offline
+    """One campaign (the simulated fleet in ``shards`` processes; default run-fleet's own
+    choice, :func:`~odocal.coordinator.sim_process.default_shards`) and (``parts``) the offline
     re-measurement of its parts."""
-    cached = _reused(n, short, rerun, parts) if shards == 1 else None
+    from odocal.coordinator.sim_process import default_shards
+
+    cached = _reused(n, short, rerun, parts) if shards is None else None
     if cached is not None:
         return cached
-    extra = [*(BIG_ARGS if n > 100 else []), *(["--sim-shards", str(shards)] if shards > 1 else [])]
+    extra = [*(BIG_ARGS if n > 100 else []), *(["--sim-shards", str(shards)] if shards else [])]
+    shards = shards or default_shards(n)
     res = run_campaign(
         n,
         short=short,
@@ -461,7 +465,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-parts", action="store_true", help="skip the offline re-measurements")
     p.add_argument("--profile", action="store_true", help="py-spy both processes instead")
     p.add_argument("--keep", help="profile: keep the raw samples and outputs in this folder")
-    p.add_argument("--shards", type=int, default=1, help="run-fleet --sim-shards S")
+    p.add_argument("--shards", type=int, default=None, help="run-fleet --sim-shards S")
     a = p.parse_args(argv)
     if a.profile:
         print(json.dumps(profile_campaign(a.robots, a.short, keep=a.keep), indent=1))

@@ -4,9 +4,10 @@ its recording's size, and 1,000 robots on the full default protocol.
 Both are :func:`benchmarks.bench_campaign.measure` (``run-fleet --sim N`` in a subprocess,
 watched from outside; the module says how):
 
-* 100 robots, the default campaign, ``--rerun save``: ``wall_s / direct_sim_s`` (target
-  ≤ 2.0; ``direct_sim_s`` is the same runs simulated with ``Fleet.run_procedure``, no bus,
-  timed in the same run), ``rrd_mb`` (target ≤ 100) and ``calibrated``;
+* 100 robots, the default campaign, ``--rerun save`` (run-fleet's default shards):
+  ``wall_s / direct_sim_s`` (target ≤ 2.0; ``direct_sim_s`` is the same runs simulated with
+  ``Fleet.run_procedure``, no bus, timed in the same run), ``rrd_mb`` (target ≤ 100) and
+  ``calibrated``;
 * 1,000 robots, the default campaign (not shortened), the simulated fleet in
   :data:`SHARDS` processes (``--sim-shards``), the results and report written: ``wall_s``
   (target ≤ 900 s), ``calibrated`` (target 1,000), the coordinator's peak RSS (≤ 1.5 GB).
@@ -58,6 +59,6 @@ def run(quick: bool) -> list[Figure]:
     small = measure(100, short=False)
     big = measure(1000, short=False, parts=False, shards=SHARDS)
     return [
-        *_figures(small, {"robots": 100, "rerun": "save"}, ratio=True),
+        *_figures(small, {"robots": 100, "rerun": "save", "shards": small["shards"]}, ratio=True),
         *_figures(big, {"robots": 1000, "rerun": "save", "shards": SHARDS}, ratio=False),
     ]
