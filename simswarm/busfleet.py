@@ -460,6 +460,7 @@ def main_run(args: argparse.Namespace) -> int:
             f"{' '.join(ids)}",
             flush=True,
         )
+        commandline.settle_gc()
         stop.wait()
         return 0
     except (ValueError, S.ScenarioError, TimeoutError) as exc:

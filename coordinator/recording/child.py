@@ -15,7 +15,6 @@ too, so a coordinator that dies leaves a complete ``.rrd``.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import os
@@ -23,6 +22,7 @@ import signal
 import sys
 import threading
 
+from odocal import commandline
 from odocal.agent import busclient as BC
 from odocal.coordinator.recording.campaign_view import CampaignRerun
 from odocal.coordinator.recording.pipe import FrameReader, frame
@@ -103,12 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     replies.send("ready", path, recorder.grpc_url or "", recorder.viewer_url or "")
     view = CampaignRerun(recorder, keep=lambda run_id, body: replies.send("keep", run_id, body))
     decoder = bus.BusDecoder("recording")
-    # Everything set up so far (rerun, pyarrow, numpy: ~65,000 objects) lives as long as the
-    # process: frozen, out of the collector's sight. What a campaign allocates is short-lived
-    # samples (a few thousand objects alive at a time), so the youngest generation is
-    # collected every 20,000 allocations rather than 700: the GC's CPU falls by ~3/4.
-    gc.freeze()
-    gc.set_threshold(20_000, 10, 10)
+    commandline.settle_gc()  # rerun, pyarrow, numpy: ~65,000 objects set up
     results = None
     try:
         results = serve(view, FrameReader(sys.stdin.fileno()), decoder)

@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 from typing import NoReturn
@@ -99,3 +100,14 @@ def configure_logging(level: str) -> None:
     them (``py.warnings``, at ``WARNING``)."""
     logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr)
     logging.captureWarnings(True)
+
+
+def settle_gc(young: int = 20_000) -> None:
+    """For a long-running process once it is set up: everything alive now (modules, sessions,
+    the simulated fleet: ~10^5 objects that live as long as the process) frozen out of the
+    collector's sight, and the youngest generation collected every ``young`` allocations
+    rather than CPython's 700. What such a process then allocates is short-lived messages and
+    samples (a few thousand alive at a time), which no longer cost a walk of everything else:
+    the recording process's collector took ~3/4 less CPU at 100 robots."""
+    gc.freeze()
+    gc.set_threshold(young, 10, 10)
