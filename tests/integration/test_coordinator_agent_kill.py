@@ -42,7 +42,10 @@ def _wait(predicate, timeout: float, what: str):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_agent_killed_mid_run_is_retried_and_others_carry_on(tmp_path):
+@pytest.mark.parametrize("attempts", [[], ["--max-attempts", "1"]], ids=["default", "one"])
+def test_agent_killed_mid_run_is_retried_and_others_carry_on(tmp_path, attempts):
+    """With one attempt per run too: a run whose agent left the bus costs none (the link
+    failed, not the robot), so A still completes every run once it is back."""
     scenario = tmp_path / "fleet.toml"
     scenario.write_text(SCENARIO_TWO)
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
@@ -51,7 +54,7 @@ def test_agent_killed_mid_run_is_retried_and_others_carry_on(tmp_path):
     coord = subprocess.Popen(
         [sys.executable, "-m", "odocal.coordinator.cli", "run-fleet", "--robots", "A,B"]
         + ["--fleet", "e2e", "--listen", endpoint, "--unattended", "--quiet", "--out", str(out)]
-        + ["--discovery-timeout", "60", *SHORT],
+        + ["--discovery-timeout", "60", *SHORT, *attempts],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
     )
