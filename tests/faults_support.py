@@ -33,7 +33,6 @@ import os
 import resource
 import select
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -43,7 +42,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from tests_support import SCENARIO_TWO  # the e2e pair, plus robot C below
+from tests_support import SCENARIO_TWO, free_port  # the e2e pair, plus robot C below
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -79,12 +78,6 @@ print("router ready", flush=True)
 stop.wait()
 Z.close_session(session)
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _pdeathsig() -> None:

@@ -2,6 +2,7 @@
 
 import contextlib
 import queue
+import socket
 import time
 
 #: Two robots' [[robot]] tables (the seed's A and B, representative), for scenario texts.
@@ -20,6 +21,19 @@ half_wheelbase_mm = 42.80
 SCENARIO_TWO = 'seed = 11\nfleet = "e2e"\n' + ROBOTS_AB
 
 SHORT = ["--linear-runs", "4", "--umbmark-runs", "2", "--circuit-runs", "3"]
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (bound to port 0 and released).
+
+    Returns
+    -------
+    int
+        The port the kernel chose.
+    """
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def wait_for(q: queue.Queue, pred, timeout: float = 30.0):

@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import queue
 import signal
-import socket
 import time
 import uuid
 
 import msgspec
 import pytest
 from agent_procs import AgentProc
-from tests_support import wait_for
+from tests_support import free_port, wait_for
 
 from odocal.agent import busclient as BC
 from odocal.agent import zsession as Z
@@ -234,16 +233,10 @@ def test_agent_killed_with_sigkill_is_seen_gone_within_a_second(hub: Hub) -> Non
     assert hub.bus.command("r02", B.StopCmd()).code == "no_agent"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_agent_survives_a_router_restart() -> None:
     """The hub (a router here) goes away and comes back on the same port: the agent's session
     reconnects by itself, re-declares its token and queryables, and serves commands again."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
 
     def router():
         s = Z.open_session(Z.make_config(mode="router", listen=[endpoint]))

@@ -12,23 +12,16 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
 
 import pytest
-from tests_support import progress_watcher, wait_for
+from tests_support import free_port, progress_watcher, wait_for
 
 from odocal.schemas import bus
 
 TARGETS = "radius=0.006,half_wheelbase=0.04"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _cmd(out, *extra: str) -> list[str]:
@@ -55,7 +48,7 @@ def _unfinished_s(runs: dict, rid: str) -> float:
 
 
 def _stop_in_post(out) -> tuple[subprocess.CompletedProcess, str]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with progress_watcher(endpoint) as progress:
         proc = subprocess.Popen(
             _cmd(out, "--listen", endpoint), stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -7,24 +7,18 @@ names another robot, and a few real robots whose ``info`` answers for themselves
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
 import msgspec
 import pytest
+from tests_support import free_port
 
 from odocal.agent import zsession as Z
 from odocal.coordinator.fleet_bus import FleetBus
 from odocal.schemas import bus
 
 INFO = next(m for m in bus.examples() if isinstance(m, bus.RobotInfo))
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Crowd:
@@ -56,7 +50,7 @@ class Crowd:
 
 @pytest.fixture
 def coordinator():
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = Z.open_session(Z.make_config(listen=[endpoint], connect=[]))
     fb = FleetBus(session, "crowd")
     yield endpoint, fb
@@ -118,7 +112,7 @@ def test_a_campaign_that_needs_a_person_refuses_to_start_without_a_terminal(tmp_
 
     from odocal.schemas.keys import Keys
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     cmd = [sys.executable, "-m", "odocal.coordinator.cli", "run-fleet", "--fleet", "crowd",
            "--listen", endpoint, "--expect", "1", "--discovery-timeout", "20", "--quiet",
            "--rerun", "off", "--out", str(tmp_path)]  # fmt: skip

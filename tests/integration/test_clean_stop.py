@@ -10,20 +10,13 @@ from __future__ import annotations
 import os
 import select
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from tests_support import SCENARIO_TWO, SHORT, progress_watcher, wait_for
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests_support import SCENARIO_TWO, SHORT, free_port, progress_watcher, wait_for
 
 
 def _cmd(tmp_path, *extra: str) -> list[str]:
@@ -34,7 +27,7 @@ def _cmd(tmp_path, *extra: str) -> list[str]:
 def _stop_midway(tmp_path, sig: signal.Signals) -> tuple[subprocess.CompletedProcess, str]:
     scenario = tmp_path / "fleet.toml"
     scenario.write_text(SCENARIO_TWO)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with progress_watcher(endpoint) as progress:
         proc = subprocess.Popen(
             _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT),
@@ -92,7 +85,7 @@ def _children(pid: int) -> list[int]:
 def test_a_sigkilled_coordinator_leaves_no_simulator_behind(tmp_path) -> None:
     scenario = tmp_path / "fleet.toml"
     scenario.write_text(SCENARIO_TWO)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with progress_watcher(endpoint) as progress:
         cmd = _cmd(tmp_path, "--sim", str(scenario), "--listen", endpoint, *SHORT)
         proc = subprocess.Popen(cmd)

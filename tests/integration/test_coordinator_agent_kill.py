@@ -6,20 +6,13 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
 import time
 
 import pytest
-from tests_support import SCENARIO_TWO, SHORT
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests_support import SCENARIO_TWO, SHORT, free_port
 
 
 def _rows(db, sql, args=()):
@@ -45,7 +38,7 @@ def _wait(predicate, timeout: float, what: str):
 def test_agent_killed_mid_run_is_retried_and_others_carry_on(tmp_path):
     scenario = tmp_path / "fleet.toml"
     scenario.write_text(SCENARIO_TWO)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "out"
     db = out / "odocal.sqlite"
     coord = subprocess.Popen(

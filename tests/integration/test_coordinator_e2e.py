@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -18,7 +17,7 @@ import numpy as np
 import pytest
 import rerun as rr
 from tests_support import SCENARIO_TWO as SCENARIO
-from tests_support import SHORT
+from tests_support import SHORT, free_port
 
 from odocal.agent import zsession
 from odocal.coordinator.recording.run_data import unpack
@@ -37,15 +36,9 @@ def run_fleet(tmp_path, *extra: str, timeout: float = 400) -> subprocess.Complet
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.timeout(450)
 def test_run_fleet_sim_calibrates_every_robot(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     progress: queue.Queue = queue.Queue()
     acks: queue.Queue = queue.Queue()
     # a bystander watching campaign/<cid>/progress and the coordinator's answers to the

@@ -14,14 +14,13 @@ from __future__ import annotations
 import os
 import queue
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
 
 import pytest
 import rerun as rr
-from tests_support import SCENARIO_TWO, SHORT, wait_for
+from tests_support import SCENARIO_TWO, SHORT, free_port, wait_for
 
 from odocal.agent import zsession
 from odocal.coordinator.recording.run_data import unpack
@@ -32,19 +31,13 @@ RUNS = 2 * (4 + 4 + 6 + 4 + 4)  # SHORT, two robots, post-calibration included
 ENV = {**os.environ, "RERUN_STRICT": "1"}  # bad archetype input fails the run
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _coordinator(*args: str) -> list[str]:
     return [sys.executable, "-m", "odocal.coordinator.cli", *args]
 
 
 def _stop_midway(tmp_path, scenario) -> str:
     """Start the campaign, SIGINT it once 6 runs are done; the campaign id."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     progress: queue.Queue = queue.Queue()
     watcher = zsession.open_session(zsession.make_config(connect=[endpoint], listen=[]))
     sub = watcher.declare_subscriber(

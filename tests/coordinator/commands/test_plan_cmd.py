@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import json
 import re
-import socket
 from pathlib import Path
+
+from tests_support import free_port
 
 from odocal.coordinator.cli import main
 from odocal.coordinator.sim_process import SimFleetProcess, sim_scenario
@@ -45,15 +46,9 @@ def test_the_robots_of_a_simulated_scenario(capsys) -> None:
     assert [r["robot"] for r in doc["robots"]] == ["A", "B", "C", "notyre", "wide"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_the_robots_on_the_bus(tmp_path: Path, capsys) -> None:
     """A simulated fleet of three real agents on the bus; ``--expect 3`` ends the search."""
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     sim = SimFleetProcess(sim_scenario("3", tmp_path), "planfleet", endpoint, tmp_path / "sim.log")
     try:
@@ -67,7 +62,7 @@ def test_the_robots_on_the_bus(tmp_path: Path, capsys) -> None:
 
 
 def test_nobody_on_the_bus_is_a_one_line_refusal(capsys) -> None:
-    argv = ["plan", "--listen", f"tcp/127.0.0.1:{_free_port()}", "--discovery-timeout", "0.5"]
+    argv = ["plan", "--listen", f"tcp/127.0.0.1:{free_port()}", "--discovery-timeout", "0.5"]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "no robot of fleet 'default' on the bus within 0.5 s" in err
