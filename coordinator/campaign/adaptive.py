@@ -35,6 +35,7 @@ import threading
 
 import msgspec
 
+from odocal.coordinator.campaign import adaptive_topup as AT
 from odocal.coordinator.campaign.adaptive_policy import RobotPolicy
 from odocal.coordinator.campaign.adaptive_settings import AdaptiveSettings, attended_noise
 from odocal.coordinator.campaign.plan import TRACK_OF, RunSpec
@@ -234,6 +235,7 @@ class AdaptiveWalk:
         post = [x for x in done if x.phase == "post"]
         before = r.store.notes(r.cid, rid).get(ADAPTIVE_NOTE) or {}
         chosen = {e.get("run_id"): e for e in before.get("runs", [])}
+        policy.top_up = AT.from_note(before.get("top_up"))  # the block runs stay its runs
         for row in pre:
             self._replay_one(policy, row.run_id, False, chosen.get(row.run_id))
         applied = self._applied(rid)

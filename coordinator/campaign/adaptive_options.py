@@ -92,7 +92,8 @@ def add_arguments(c: Options) -> None:
         type=float,
         default=d.adaptive_post_budget_s,
         metavar="S",
-        help="adaptive: robot seconds of post-calibration driving at most (default %(default)s)",
+        help="adaptive: robot seconds of driving for the before/after test at most: post runs"
+        " and any baseline block for it (default %(default)s)",
     )
     c.add_argument(
         "--umbmark-sides",

@@ -23,7 +23,8 @@ simulated or synthetic runs.
    (:mod:`~odocal.coordinator.estimation.sequential`) against the runs before the change, each
    post run the kind with the largest expected log-likelihood ratio per second (capped at what
    each family still needs), until the improvement is shown, shown absent, or the post budget
-   is spent.
+   is spent. A robot whose calibration runs would leave the test unable to decide within
+   that budget first drives a block of baseline runs for it (:mod:`.adaptive_topup`).
 
 Every run before the parameters change is baseline evidence (and estimation data); every run
 after is post evidence only.
@@ -39,6 +40,7 @@ from dataclasses import dataclass, field
 import msgspec
 import numpy as np
 
+from odocal.coordinator.campaign import adaptive_topup as AT
 from odocal.coordinator.campaign.adaptive_settings import (
     AdaptiveSettings,
     DoneRun,
@@ -95,6 +97,8 @@ class RobotPolicy:
     #: re-weighting when its data do not fit the fleet's)
     model: tuple[NoiseModel, dict[str, float]] | None = None
     post_model: tuple[NoiseModel, dict[str, float]] | None = None
+    #: the test's baseline block, decided when calibration stopped (:mod:`.adaptive_topup`)
+    top_up: AT.TopUp | None = None
 
     def __post_init__(self) -> None:
         if self.stated is None:
@@ -216,7 +220,15 @@ class RobotPolicy:
 
     def next_runs(self) -> list[D.Choice]:
         """The next run's candidates, best first ([] when the robot stops; why in
-        :attr:`stop_reason`). The opening comes first, as it is."""
+        :attr:`stop_reason`): the opening as it is, the design's, then the test's block."""
+        out = self._design_runs()
+        return out if out or self.estimate is None else AT.next_runs(self)
+
+    def top_up_driven(self, seconds: bool = False) -> float:
+        """How many of the test's block runs were driven (``seconds``: how long)."""
+        return sum(r.seconds if seconds else 1 for r in self.runs if r.test)
+
+    def _design_runs(self) -> list[D.Choice]:
         left = self.opening_left()
         if left:
             secs = self.settings.durations.seconds(left[0], self.settings.arc_radius_mm)
@@ -262,10 +274,14 @@ class RobotPolicy:
         why: D.Choice | None = None,
     ) -> dict:
         """A run before the parameters change (estimation data and baseline evidence)."""
-        self.runs.append(DoneRun(kind, record, in_force, float(seconds), run_id))
+        t, pre = self.top_up, sum(1 for r in self.runs if not r.post)
+        block = t is not None and t.kind is not None and t.kind.key == kind.key and pre >= t.after
+        self.runs.append(DoneRun(kind, record, in_force, float(seconds), run_id, test=block))
         self.estimate = self.fit()
         entry = self._entry(kind, seconds, run_id, "calibration")
-        if why is not None and math.isfinite(why.gain):
+        if block:
+            entry["why"] = "test baseline"
+        elif why is not None and math.isfinite(why.gain):
             entry |= {
                 "why": "design",
                 "expected_gain": why.gain,
@@ -317,11 +333,7 @@ class RobotPolicy:
         self.applied = applied
         p = np.asarray(self.estimate.values)
         self.post_model = noise, fac = self.current_model()
-        baseline: dict[tuple[str, str], list[np.ndarray]] = {}
-        for r in self.runs:
-            y, _ = SQ.whitened_error(r.record, r.in_force.dimensions(), p, noise, fac)
-            for fam, idx in SQ.components(r.kind).items():
-                baseline.setdefault((r.kind.key, fam), []).append(y[idx])
+        baseline = AT.baseline(self, p, noise, fac)
         s = self.settings
         self.test = SQ.ImprovementTest(
             baseline, alpha=s.alpha, beta=s.beta, inflation=self.inflation()
@@ -343,14 +355,7 @@ class RobotPolicy:
         r"""λ₁ per family of a post run of ``kind``: :math:`\operatorname{tr}(J_F C J_F^T)`, the
         systematic error the estimate's own covariance C leaves (expected record)."""
         assert self.estimate is not None and self.applied is not None
-        s, p = self.settings, np.asarray(self.estimate.values)
-        noise, fac = self.post_model or self.current_model()
-        rec = D.run_record(kind, p, self.applied, arc_radius_mm=s.arc_radius_mm, noise=noise)
-        _, jac = SQ.whitened_error(rec, self.applied.dimensions(), p, noise, fac)
-        c = np.asarray(self.estimate.cov)
-        return {
-            f: float(np.trace(jac[idx] @ c @ jac[idx].T)) for f, idx in SQ.components(kind).items()
-        }
+        return AT.alternative(self, kind, self.applied, self.post_model or self.current_model())
 
     def next_posts(self) -> list[D.Choice]:
         """The next post run's candidates, best first: the kinds with a baseline, valued by the
@@ -360,7 +365,7 @@ class RobotPolicy:
         if test.decision != "undecided":
             self.post_stop = f"test: {test.decision}"
             return []
-        spent, s = self.driving_s(post=True), self.settings
+        spent, s = self.driving_s(post=True) + self.top_up_driven(seconds=True), self.settings
         kinds = {r.kind.key: r.kind for r in self.runs if not r.post}
         out = []
         for kind in kinds.values():
@@ -477,4 +482,5 @@ class RobotPolicy:
             "own_noise": self.own_noise,
             "runs": self.trace,
             "improvement": self.test.summary() if self.test is not None else None,
+            "top_up": msgspec.to_builtins(self.top_up) if self.top_up is not None else None,
         }

@@ -26,7 +26,7 @@ class AdaptiveSettings(msgspec.Struct, frozen=True, kw_only=True):
     alpha: float = 0.01
     beta: float = 0.05
     budget_s: float = 900.0
-    post_budget_s: float = 360.0
+    post_budget_s: float = 1500.0
     circuit_mm: float = 500.0
     strip_mm: float | None = 500.0
     sides_mm: tuple[float, ...] = (500.0, 200.0, 100.0)
@@ -70,6 +70,8 @@ class DoneRun:
     seconds: float
     run_id: str = ""
     post: bool = False
+    #: one of the test's baseline block (:mod:`.adaptive_topup`): charged to the post budget
+    test: bool = False
 
 
 def merge(runs: list[DoneRun]) -> RobotRuns:

@@ -83,7 +83,7 @@ class CampaignConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     target_se_half_wheelbase_mm: float | None = None
     adaptive_alpha: float = 0.01
     adaptive_budget_s: float = 900.0
-    adaptive_post_budget_s: float = 360.0
+    adaptive_post_budget_s: float = 1500.0
     adaptive_sides_mm: tuple[int, ...] = (500, 200, 100)
 
 
