@@ -40,9 +40,6 @@ from odocal.simswarm.sim_url import (
 from odocal.simswarm.usb_link import UsbLink
 
 BOOTLOADER_S = 8.0
-#: Virtual clock: every robot idle and no host write for this long (wall s): rest in real time
-#: until a write (a campaign's gaps are shorter; a simulator left alone costs no CPU).
-IDLE_AFTER_S = 1.0
 
 
 def register() -> None:
@@ -119,7 +116,6 @@ class FleetHost:
         self._pump_reader = UsbLink(-1, "(pump)", np.random.default_rng(0), self._lock)
         self._pump_reader.port = self  # never "gone"
         self._stopping = False
-        self._last_write = time.monotonic()
 
     # ---------------------------------------------------------------------- ports and links
     def link(self, robot_id: str) -> UsbLink:
@@ -202,6 +198,10 @@ class FleetHost:
         self._release(link)
         self.cond.notify_all()
 
+    def _plugs_due(self) -> bool:
+        """A cable fault or a bootloader's return is scheduled (simulated time must run)."""
+        return any(lk.unplug_at is not None or lk.replug_at is not None for lk in self.links)
+
     def _schedule(self) -> None:
         t = self.fleet.t
         for link in self.links:
@@ -219,7 +219,6 @@ class FleetHost:
                 raise SerialException("write failed: device disconnected")
             fleet = self.fleet
             fleet.write(link.index, corrupt(data, link.rng, link.loss, link.flip))
-            self._last_write = time.monotonic()
             if self.quantum_steps > 1:  # the reply is delivered exactly (within one quantum)
                 self._awaiting[link] = fleet.step_index + self.quantum_steps
             self.cond.notify_all()  # a free-running clock resting on an idle fleet wakes up
@@ -428,9 +427,12 @@ class FleetHost:
                 for lk in [lk for lk, until in awaiting.items() if until <= k]:
                     del awaiting[lk]  # no reply within a quantum (lost request?)
             n = 1 if awaiting else q - k % q
-            quiet = not awaiting and time.monotonic() - self._last_write > IDLE_AFTER_S
-            if quiet and fleet.idle() and not fleet.has_input():  # cheap tests first: hot path
-                # nothing happens until a host writes (which wakes this): rest in real time
+            idle = not awaiting and k % q == 0 and fleet.idle() and not fleet.has_input()
+            if idle and not self._plugs_due():
+                # nothing happens until a host writes (which wakes this): rest in real time,
+                # not race through the coordinator's thinking (a third of a 100-robot
+                # campaign's simulated time was such gaps, each one stepped); only at a
+                # quantum's end, when what the robots sent last has been handed over
                 n = max(n, min(first_deadline - k, 1000 // fleet.control_ms))
                 self.stats["idle_rests"] += 1
                 self.cond.wait(n * fleet.control_ms / 1000.0)

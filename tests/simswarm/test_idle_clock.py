@@ -1,8 +1,8 @@
 """An idle simulated fleet on the virtual clock rests at real-time pace (issue 18, item 5).
 
 With every robot idle and the host only polling its port (reads with a timeout, as an agent's
-link thread does), nothing can happen until the host writes: after ``IDLE_AFTER_S`` without a
-write the clock must not free-run (which burns a core), and a write is still answered at once.
+link thread does), nothing can happen until the host writes: the clock must not free-run
+(which burns a core), and a write is still answered at once.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def test_an_idle_fleet_costs_no_cpu_and_a_write_is_answered_at_once(tmp_path) ->
     reader = threading.Thread(target=poll, daemon=True)
     reader.start()
     try:
-        stop.wait(transport.IDLE_AFTER_S + 0.5)  # the clock rests after this long without writes
+        stop.wait(0.5)  # the port's open and first reads settle
         t_sim, cpu = fleet.t, time.process_time()
         stop.wait(2.0)  # a measurement window of 2 s of wall time, not a synchronisation
         cpu, sim_s = time.process_time() - cpu, fleet.t - t_sim
