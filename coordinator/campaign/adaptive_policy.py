@@ -250,7 +250,7 @@ class RobotPolicy:
         targets = self.targets(est.values)
         p = np.asarray(est.values)
         info = D.information(self.campaign(), p, *self.current_model())
-        if D.met(est.cov, targets) or D.met(D.covariance(info), targets):
+        if self._met(est, info):
             self.stop_reason = "targets met"
             return []
         spent = self.driving_s(post=False)
@@ -263,6 +263,17 @@ class RobotPolicy:
             why = "budget spent" if any(c.gain > 0 for c in every) else "no run would help"
             self.stop_reason = f"{why} ({spent:.0f} of {s.budget_s:.0f} s, criterion {phi:.3g})"
         return ranked
+
+    def _met(self, est, info: np.ndarray | None = None) -> bool:
+        """The stop rule's "targets met": the estimate's standard errors, or those the runs
+        driven give at the estimate under the fleet's noise model (Cramér–Rao), reach the
+        targets."""
+        targets = self.targets(est.values)
+        if D.met(est.cov, targets):
+            return True
+        if info is None:
+            info = D.information(self.campaign(), np.asarray(est.values), *self.current_model())
+        return D.met(D.covariance(info), targets)
 
     def add(
         self,
@@ -477,7 +488,9 @@ class RobotPolicy:
                 "total": self.driving_s(),
             },
             "se_mm": dict(zip(PARAM_NAMES, _rounded(est.se, 7), strict=True)) if est else None,
-            "targets_met": bool(est is not None and D.met(est.cov, self.targets(est.values))),
+            # met when calibration stopped for it (the fleet's noise model moves on after), or
+            # by the final estimate
+            "targets_met": self.stop_reason == "targets met" or bool(est and self._met(est)),
             "fleet_noise": self._model_summary(),
             "own_noise": self.own_noise,
             "runs": self.trace,
