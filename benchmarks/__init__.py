@@ -35,6 +35,7 @@ import platform
 import statistics
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -125,12 +126,18 @@ def machine() -> dict[str, object]:
     }
 
 
+class UnknownBenchmark(KeyError):
+    """A name no registered benchmark has."""
+
+
 def run(names: list[str] | None = None, quick: bool = False, log=print) -> dict[str, object]:
-    """Run the named (default: all) benchmarks; returns the JSON-ready document."""
+    """Run the named (default: all) benchmarks; returns the JSON-ready document. A benchmark
+    that raises is recorded with its ``error`` (and logged) and the others still run: one
+    broken benchmark does not lose an hour of the others' figures."""
     reg = discover()
     unknown = set(names or ()) - set(reg)
     if unknown:
-        raise KeyError(f"unknown benchmark(s) {sorted(unknown)}; known: {sorted(reg)}")
+        raise UnknownBenchmark(f"unknown benchmark(s) {sorted(unknown)}; known: {sorted(reg)}")
     doc: dict[str, object] = {
         "schema": SCHEMA,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -142,7 +149,17 @@ def run(names: list[str] | None = None, quick: bool = False, log=print) -> dict[
         b = reg[name]
         log(f"[{name}] {b.description}")
         t0 = time.perf_counter()
-        figures = b.fn(quick)
+        try:
+            figures = b.fn(quick)
+        except Exception as exc:  # noqa: BLE001 - recorded, the other benchmarks still run
+            log(f"  FAILED: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+            doc["benchmarks"][name] = {  # type: ignore[index]
+                "description": b.description,
+                "seconds": round(time.perf_counter() - t0, 3),
+                "error": f"{type(exc).__name__}: {exc}",
+                "figures": [],
+            }
+            continue
         doc["benchmarks"][name] = {  # type: ignore[index]
             "description": b.description,
             "seconds": round(time.perf_counter() - t0, 3),

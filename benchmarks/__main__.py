@@ -23,14 +23,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         doc = benchmarks.run(args.only, quick=args.quick, log=lambda s: print(s, file=sys.stderr))
-    except KeyError as exc:
+    except benchmarks.UnknownBenchmark as exc:
         print(f"error: {exc.args[0]}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {out}", file=sys.stderr)
-    return 0
+    failed = [n for n, b in doc["benchmarks"].items() if "error" in b]
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

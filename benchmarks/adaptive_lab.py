@@ -100,6 +100,7 @@ class SimLab:
             else:
                 m = meas[(rid, run_id + i)]
                 md = {"x_mm": m.x_mm, "y_mm": m.y_mm, "theta_deg": m.theta_deg}
+                md["source"] = "simulator"  # as run-fleet stores the simulated operator's
                 rec = RobotRuns(umbmarks=(umbmark_run(res, md),))
             out[rid] = Driven(res, rec, (res.t_end_ms - res.t_start_ms) / 1000.0)
         return out

@@ -135,7 +135,11 @@ def _drive_phase(
                 elif isinstance(msg, sp.Result):
                     asm.on_result(msg, 1.0)
             m = meas.get((rid, run_id + i))
-            md = {"x_mm": m.x_mm, "y_mm": m.y_mm, "theta_deg": m.theta_deg} if m else None
+            md = (
+                {"x_mm": m.x_mm, "y_mm": m.y_mm, "theta_deg": m.theta_deg, "source": "simulator"}
+                if m
+                else None
+            )  # as run-fleet stores the simulated operator's
             fc.runs[rid].append(StoredRun(phase, asm.finish(1.0), md))
     return base + len(specs[fleet.ids[0]]) * stride
 
