@@ -98,7 +98,7 @@ class FleetHost:
                 f"sim://: quantum_ms must be a positive multiple of the control period "
                 f"({control_ms} ms), got {quantum_ms}"
             )
-        self.quantum_steps = q // control_ms
+        self.quantum_steps, self._one_s = q // control_ms, 1000 // control_ms
         self._lock = threading.RLock()
         self.cond = threading.Condition(self._lock)
         seed, ids = scenario.seed if fault_seed is None else fault_seed, self.fleet.ids
@@ -219,8 +219,8 @@ class FleetHost:
                 raise SerialException("write failed: device disconnected")
             fleet = self.fleet
             fleet.write(link.index, corrupt(data, link.rng, link.loss, link.flip))
-            if self.quantum_steps > 1:  # the reply is delivered exactly (within one quantum)
-                self._awaiting[link] = fleet.step_index + self.quantum_steps
+            # the reply delivered exactly; the idle clock never rests before it (≤ quantum or 1 s)
+            self._awaiting[link] = fleet.step_index + max(self.quantum_steps, self._one_s)
             self.cond.notify_all()  # a free-running clock resting on an idle fleet wakes up
 
     def pump_output(self) -> tuple[list[UsbLink], bool]:
