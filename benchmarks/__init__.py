@@ -149,22 +149,15 @@ def run(names: list[str] | None = None, quick: bool = False, log=print) -> dict[
         b = reg[name]
         log(f"[{name}] {b.description}")
         t0 = time.perf_counter()
+        entry: dict[str, object] = {"description": b.description}
+        doc["benchmarks"][name] = entry  # type: ignore[index]
         try:
             figures = b.fn(quick)
         except Exception as exc:  # noqa: BLE001 - recorded, the other benchmarks still run
             log(f"  FAILED: {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
-            doc["benchmarks"][name] = {  # type: ignore[index]
-                "description": b.description,
-                "seconds": round(time.perf_counter() - t0, 3),
-                "error": f"{type(exc).__name__}: {exc}",
-                "figures": [],
-            }
-            continue
-        doc["benchmarks"][name] = {  # type: ignore[index]
-            "description": b.description,
-            "seconds": round(time.perf_counter() - t0, 3),
-            "figures": [f.summary() for f in figures],
-        }
+            figures, entry["error"] = [], f"{type(exc).__name__}: {exc}"
+        entry["seconds"] = round(time.perf_counter() - t0, 3)
+        entry["figures"] = [f.summary() for f in figures]
         for f in figures:
             s = f.summary()
             log(f"  {f.name} {f.params}: median {s['median']:.4g} {f.unit} "

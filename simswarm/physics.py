@@ -183,7 +183,7 @@ class Physics:
         if rows is None:
             rows, of = range(n), n
         elif len(rows) != n or of is None or not all(0 <= r < of for r in rows):
-            raise ValueError(f"rows must be {n} distinct indices below of={of}, got {rows!r}")
+            raise ValueError(f"rows must be {n} indices below of={of}, got {rows!r}")
         rows = np.asarray(rows, dtype=np.intp)
         self.half_wheelbase = np.broadcast_to(np.asarray(half_wheelbase_mm, float), (n,)).copy()
         self.counts_per_rev = np.broadcast_to(np.asarray(counts_per_rev, float), (n,)).copy()

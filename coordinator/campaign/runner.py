@@ -398,25 +398,23 @@ class CampaignRunner:
             self.bus.wait_idle(rid, 30.0)
         if costly or not outcome.robot_away:
             return
-        if not self._wait_reachable(rid, self.reconnect_timeout_s):
-            self.check_stop()
-            raise RobotFailed(
-                f"{spec.run_id}: {outcome.reason}, and not back within "
-                f"{self.reconnect_timeout_s:.0f} s"
-            )
+        self._await_return(spec, outcome)
 
     def _after_loss(self, spec: RunSpec, outcome: Outcome) -> None:
         """The agent left the bus mid-run: wait for it to come back, then stop the robot (it
         may still be driving the lost try) and wait until it is idle."""
-        rid = spec.robot_id
-        if not self._wait_reachable(rid, self.reconnect_timeout_s):
+        self._await_return(spec, outcome)
+        self.bus.stop(spec.robot_id, "coordinator: the link was lost during the run")
+        self.bus.wait_idle(spec.robot_id, 30.0)
+
+    def _await_return(self, spec: RunSpec, outcome: Outcome) -> None:
+        """Until the robot's agent is reachable again (:class:`RobotFailed` if not in time)."""
+        if not self._wait_reachable(spec.robot_id, self.reconnect_timeout_s):
             self.check_stop()
             raise RobotFailed(
                 f"{spec.run_id}: {outcome.reason}, and not back within "
                 f"{self.reconnect_timeout_s:.0f} s"
             )
-        self.bus.stop(rid, "coordinator: the link was lost during the run")
-        self.bus.wait_idle(rid, 30.0)
 
     def _wait_reachable(self, rid: str, timeout: float) -> bool:
         """Until the robot's agent answers ``info`` with its serial link connected."""
