@@ -336,7 +336,6 @@ class BusClient:
     def subscribe_ordered(
         self,
         handlers: dict[str, tuple[type[B.BusMessage] | None, Callable[[Any], None]]],
-        skip: Callable[[str], bool] | None = None,
     ) -> Any:
         """One subscriber on ``robot/*/*`` dispatching ``{topic: (cls, callback)}``; with
         ``cls`` ``None`` the callback gets ``(key, payload bytes, encoding)`` undecoded.
@@ -345,23 +344,30 @@ class BusClient:
         (say telemetry and result) may hand samples over out of order. Through this single
         subscriber, samples of one publisher session arrive in the order they were published
         (all of a run's publications share one priority): a run's telemetry, events and ground
-        truth before its result. ``skip(topic)`` true: drop that topic's samples undecoded
-        (nobody wants them now).
+        truth before its result. This callback sees every sample of the fleet, so it does
+        no more than route: a topic that may be unwanted (telemetry with no recording) is best
+        taken undecoded and dropped by its callback.
         """
-        safe = {t: (cls, _safe(cb, f"{t} handler")) for t, (cls, cb) in handlers.items()}
+        table = dict(handlers)
+        decoder = self.decoder
 
-        def on_sample(sample: zenoh.Sample) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:  # every sample of the fleet: kept lean
             key = str(sample.key_expr)
             topic = key[key.rfind("/") + 1 :]
-            entry = safe.get(topic)
-            if entry is None or (skip is not None and skip(topic)):
+            entry = table.get(topic)
+            if entry is None:
                 return
-            if entry[0] is None:
-                entry[1](key, sample.payload.to_bytes(), _sample_encoding(sample))
-                return
-            msg = decode_sample(self.decoder, sample, entry[0], key)
-            if msg is not None:
-                entry[1](msg)
+            cls, callback = entry
+            data, encoding = sample.payload.to_bytes(), str(sample.encoding)
+            try:
+                if cls is None:
+                    callback(key, data, encoding)
+                else:
+                    msg = decode_payload(decoder, key, data, encoding, cls)
+                    if msg is not None:
+                        callback(msg)
+            except Exception:  # never raise into a zenoh callback
+                log.exception("%s handler failed", topic)
 
         sub = self.session.declare_subscriber(f"{self.keys.prefix}/robot/*/*", on_sample)
         self._entities.append(sub)

@@ -6,13 +6,18 @@ ways:
 
 * **odocal**: the publisher is the agent's own :class:`~odocal.agent.busclient.TypedPublisher`
   (the message's QoS, as :class:`~odocal.agent.endpoints.RobotEndpoints` declares it; every
-  message built as a ``msgspec`` struct and encoded on the way out, as the agent does), the
+  message built as a ``msgspec`` struct and encoded on the way out, as the agent does; a
+  telemetry batch from the 50-sample columns an agent's buffer holds when it flushes, built
+  once, since filling them is the serial side's work), the
   receiver the coordinator's
   :class:`~odocal.coordinator.fleet_bus.FleetBus` (one ordered subscriber on ``robot/*/*``,
   the key's robot checked against the payload's, the payload decoded and validated against
   its schema, handed to the hooks: here a counter);
 * **bare**: a zenoh-python publisher putting the same bytes, pre-encoded, with the same QoS,
-  and a zenoh-python subscriber reading each payload's bytes and counting.
+  and a zenoh-python subscriber reading each payload's bytes and counting: subscribed as the
+  coordinator subscribes (``bare/*/*``, one subscriber over every robot's keys) and, for
+  comparison, to the one robot's exact key (``bare_exact``), which Zenoh delivers with about
+  3 µs less work per sample.
 
 Messages: ``TelemetryBatch`` of 50 samples (what an agent sends at 10 Hz telemetry every 5 s of
 robot time; DROP) and ``RunEvent`` (a tick; BLOCK). Figures per kind: **throughput** (messages
@@ -29,6 +34,7 @@ odocal / bare). Target: at most 2.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import subprocess
@@ -64,15 +70,16 @@ _PUBLISHER = textwrap.dedent(
     else:
         pub = TypedPublisher(s, keys.event(robot), B.RunEvent)
     RUN = f"c.{robot}.baseline.linear.ccw.00"
+    n = 50  # the columns an agent's TelemetryBuffer holds when it flushes (built once here:
+    # filling them is the serial side's work, not the bus's)
+    COLUMNS = dict(t_ms=list(range(0, 100 * n, 100)), counts_left=list(range(n)),
+                   counts_right=list(range(n)), x_mm=[0.001 * k for k in range(n)],
+                   y_mm=[0.002 * k for k in range(n)], theta_rad=[1e-4 * k for k in range(n)],
+                   sensors=[[12, 480, 990, 470, 15] for _ in range(n)])
     def message(i, stamp):
-        if kind == "telemetry":
-            n = 50
-            return B.TelemetryBatch(robot_id=robot, run_id=RUN, batch_seq=i,
-                t_ms=list(range(100 * i, 100 * i + 100 * n, 100)),
-                counts_left=list(range(i, i + n)), counts_right=list(range(i, i + n)),
-                x_mm=[0.001 * k for k in range(n)], y_mm=[0.002 * k for k in range(n)],
-                theta_rad=[1e-4 * k for k in range(n)], sensors=[[12, 480, 990, 470, 15]] * n,
-                t_unix_s=stamp)
+        if kind == "telemetry":  # what TelemetryBuffer.flush builds, then encoded by put()
+            return B.TelemetryBatch(robot_id=robot, run_id=RUN, batch_seq=i, t_unix_s=stamp,
+                                    **COLUMNS)
         return B.RunEvent(robot_id=robot, run_id=RUN, kind="tick", event_seq=i,
                           t_ms=1000 + i, counts_left=i, counts_right=i, tick_mask=1,
                           t_unix_s=stamp)
@@ -127,12 +134,14 @@ class _Receiver:
         self.delays: list[float] = []
         self.lock = threading.Lock()
 
-    def got(self, stamp: float, samples: int) -> None:
+    def got(self, stamp: float | None, samples: int) -> None:
+        """One message of ``samples`` samples; ``stamp`` its send time (``None``: count only)."""
         now = time.time()
         with self.lock:
             self.count += 1
             self.samples += samples
-            self.delays.append(1000.0 * (now - stamp))
+            if stamp is not None:
+                self.delays.append(1000.0 * (now - stamp))
 
 
 def _publisher(endpoint: str, path: str, kind: str, mode: str, seconds: float, count: int):
@@ -154,8 +163,12 @@ def _one(session, fb: FleetBus, path: str, kind: str, mode: str, seconds: float,
 
     rx = _Receiver()
     sub = None
+    timed = mode == "paced"  # read the send stamps (flood: count only, on every path)
     if path == "bulk":  # what the coordinator does with telemetry now: hand it on undecoded
-        hook = lambda _t, _k, data, _e: rx.got(_STAMP.decode(data).t_unix_s, 50)  # noqa: E731
+
+        def hook(_topic, _key, data, _encoding) -> None:
+            rx.got(_STAMP.decode(data).t_unix_s if timed else None, 50)
+
         fb.on_bulk.append(hook)
     elif path == "odocal":
         if kind == "telemetry":
@@ -168,10 +181,13 @@ def _one(session, fb: FleetBus, path: str, kind: str, mode: str, seconds: float,
 
         def on_sample(sample) -> None:
             data = sample.payload.to_bytes()
-            rx.got(struct.unpack_from("<d", data)[0], 50 if kind == "telemetry" else 1)
+            stamp = struct.unpack_from("<d", data)[0] if timed else None
+            rx.got(stamp, 50 if kind == "telemetry" else 1)
 
-        sub = session.declare_subscriber(f"bare/{ROBOT}/{kind}", on_sample)
-    publisher = "bare" if path == "bare" else "odocal"
+        # the coordinator's shape (one subscriber over every robot's keys) or one robot's key
+        key = f"bare/{ROBOT}/{kind}" if path == "bare_exact" else "bare/*/*"
+        sub = session.declare_subscriber(key, on_sample)
+    publisher = "bare" if path in BARE else "odocal"
     proc = _publisher(fb_endpoint(session), publisher, kind, mode, seconds, count)
     try:
         t0 = time.perf_counter()
@@ -204,8 +220,15 @@ def _one(session, fb: FleetBus, path: str, kind: str, mode: str, seconds: float,
 #: Receiving paths per message kind, bare zenoh-python last. Telemetry: ``odocal`` decodes and
 #: validates each batch in the receiver (a typed hook); ``bulk`` is what ``run-fleet`` does now,
 #: handing the payload on undecoded to the recording process (``FleetBus.on_bulk``), which
-#: decodes it there.
-PATHS = {"telemetry": ("odocal", "bulk", "bare"), "event": ("odocal", "bare")}
+#: decodes it there. ``bare`` subscribes as the coordinator does, one subscriber over every
+#: robot's keys (``bare/*/*``); ``bare_exact`` to the one robot's key, which Zenoh delivers
+#: cheaper (no per-sample key resolution): the target is set against ``bare``, the ratio to
+#: ``bare_exact`` is reported beside it.
+BARE = ("bare", "bare_exact")
+PATHS = {
+    "telemetry": ("odocal", "bulk", *BARE),
+    "event": ("odocal", *BARE),
+}
 
 
 def fb_endpoint(session) -> str:
@@ -244,17 +267,21 @@ def measure(quick: bool = False) -> dict:
         fb.close()
         Z.close_session(session)
     for kind, paths in PATHS.items():
-        b = out[f"{kind}.bare"]
-        for path in paths[:-1]:
-            o = out[f"{kind}.{path}"]
-            name = "overhead" if path == "odocal" else f"overhead_{path}"
-            out[f"{kind}.{name}"] = {
+        for path, bare in itertools.product(paths[: -len(BARE)], BARE):
+            o, b = out[f"{kind}.{path}"], out[f"{kind}.{bare}"]
+            out[f"{kind}.{_overhead_name(path, bare)}"] = {
                 "throughput": statistics.median(b["msgs_per_s"])
                 / statistics.median(o["msgs_per_s"]),
                 "latency_median": o["latency_median_ms"] / b["latency_median_ms"],
                 "latency_p99": o["latency_p99_ms"] / b["latency_p99_ms"],
             }
     return out
+
+
+def _overhead_name(path: str, bare: str) -> str:
+    """``overhead`` (odocal against bare), ``overhead_bulk``, ``..._vs_exact``."""
+    name = "overhead" if path == "odocal" else f"overhead_{path}"
+    return name if bare == "bare" else f"{name}_vs_exact"
 
 
 @benchmark("buspath", "agent -> coordinator through odocal's bus code against bare zenoh-python")
@@ -273,12 +300,16 @@ def run(quick: bool) -> list[Figure]:
             lat = {**prm, "rate_per_s": 200, "n": d["latency_n"]}
             figs.append(Figure("latency_median", "ms", [d["latency_median_ms"]], lat, False))
             figs.append(Figure("latency_p99", "ms", [d["latency_p99_ms"]], lat, False))
-        note = "odocal's cost over bare zenoh-python on the same bytes; target <= 2"
-        for path in paths[:-1]:
-            ov = out[f"{kind}.overhead" if path == "odocal" else f"{kind}.overhead_{path}"]
-            for name, value in ov.items():
+        for path, bare in itertools.product(paths[: -len(BARE)], BARE):
+            note = (
+                "odocal's cost over bare zenoh-python on the same bytes and key shape; target <= 2"
+                if bare == "bare"
+                else "against a bare subscriber on the one robot's key (no target)"
+            )
+            for name, value in out[f"{kind}.{_overhead_name(path, bare)}"].items():
                 figs.append(Figure(f"overhead_{name}", "ratio", [value],
-                                   {"message": kind, "path": path}, False, note=note))  # fmt: skip
+                                   {"message": kind, "path": path, "against": bare}, False,
+                                   note=note))  # fmt: skip
     return figs
 
 

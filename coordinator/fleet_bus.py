@@ -18,9 +18,9 @@ store), and lets campaign workers wait on what they need with timeouts:
   read-back.
 
 Hooks (:attr:`FleetBus.on_result`, ...) run **before** waiters are woken, in Zenoh's callback
-thread, so a result is persisted before anything acts on it (``raw`` is the validated message
-re-encoded). Payloads that do not decode are logged and counted (:attr:`FleetBus.decoder`),
-never raised.
+thread, so a result is persisted before anything acts on it (``raw`` is the payload as it
+arrived, once it validated). Payloads that do not decode are logged and counted
+(:attr:`FleetBus.decoder`), never raised.
 """
 
 from __future__ import annotations
@@ -126,13 +126,12 @@ class FleetBus:
         self.client.watch_robots(self._on_alive)
         self.client.subscribe_ordered(
             {
-                "result": (bus.RunResult, self._on_result),
-                "event": (bus.RunEvent, self._on_event),
+                "result": (None, self._on_result),
+                "event": (None, self._on_event),
                 "measure": (bus.Measurement, self._on_measure),
                 "telemetry": (None, self._on_telemetry),
                 "truth": (None, self._on_truth),
             },
-            skip=self._unwanted,
         )
         self.client.serve_params(self._approved)
 
@@ -188,14 +187,20 @@ class FleetBus:
             except Exception:  # noqa: BLE001 - never raise into Zenoh, never drop the message
                 log.exception("hook %r failed", hook)
 
-    def _on_result(self, msg: bus.RunResult) -> None:
-        self._hooks(self.on_result, msg, bus.encode(msg))
+    def _on_result(self, key: str, data: bytes, encoding: str) -> None:
+        msg = BC.decode_payload(self.decoder, key, data, encoding, bus.RunResult)
+        if msg is None:
+            return
+        self._hooks(self.on_result, msg, data)
         with self._cond:
             _keep(self._results, (msg.robot_id, msg.run_id), msg)
             self._robot_cond(msg.robot_id).notify_all()
 
-    def _on_event(self, msg: bus.RunEvent) -> None:
-        self._hooks(self.on_event, msg, bus.encode(msg))
+    def _on_event(self, key: str, data: bytes, encoding: str) -> None:
+        msg = BC.decode_payload(self.decoder, key, data, encoding, bus.RunEvent)
+        if msg is None:
+            return
+        self._hooks(self.on_event, msg, data)
         if msg.kind == "params_in_force" and msg.params is not None:
             with self._cond:
                 self._in_force[msg.robot_id] = msg.params
@@ -207,16 +212,9 @@ class FleetBus:
             _keep(self._measures, (msg.robot_id, msg.run_id), msg)
             self._robot_cond(msg.robot_id).notify_all()
 
-    def _unwanted(self, topic: str) -> bool:
-        """Bulk topics nobody hooked (no recording): not even decoded."""
-        if self.on_bulk:
-            return False
-        return (topic == "telemetry" and not self.on_telemetry) or (
-            topic == "truth" and not self.on_truth
-        )
-
     def _bulk(self, topic, cls, hooks, key: str, data: bytes, encoding: str) -> None:
-        """A telemetry or truth sample: handed on undecoded, decoded only for typed hooks."""
+        """A telemetry or truth sample: handed on undecoded, decoded only for typed hooks
+        (nobody hooked, no recording: dropped as it is)."""
         for hook in self.on_bulk:
             hook(topic, key, data, encoding)
         if hooks:

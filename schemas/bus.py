@@ -28,6 +28,7 @@ message                key (``odocal/<fleet>/...``)  how                        
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections import Counter
 from pathlib import Path
@@ -206,7 +207,8 @@ def decode(
     BusDecodeError
         See its ``kind``.
     """
-    data = bytes(data)
+    if type(data) is not bytes:
+        data = bytes(data)
     try:
         msg = _decoder.decode(data)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
@@ -215,15 +217,22 @@ def decode(
         names = expected if isinstance(expected, tuple) else (expected,)
         want = ", ".join(schema_of(c) for c in names)
         raise BusDecodeError("unexpected", f"got {schema_of(msg)}, expected {want}", schema_of(msg))
-    if encoding and ";schema=" in encoding:
-        declared = encoding.split(";schema=", 1)[1]
-        if declared != schema_of(msg):
+    if encoding:
+        declared = declared_schema(encoding)
+        if declared and declared != msg.__struct_config__.tag:
             raise BusDecodeError(
                 "encoding_mismatch",
                 f"encoding says {declared!r}, payload is {schema_of(msg)!r}",
                 schema_of(msg),
             )
     return msg
+
+
+@functools.lru_cache(maxsize=256)
+def declared_schema(encoding: str) -> str:
+    """The schema an encoding string names (``application/msgpack;schema=RunEvent/1`` ->
+    ``RunEvent/1``; ``""`` if it names none). Cached: a fleet sends a handful of encodings."""
+    return encoding.split(";schema=", 1)[1] if ";schema=" in encoding else ""
 
 
 class BusDecoder:
