@@ -6,6 +6,14 @@ in the bus's order, before the waiting worker is woken), so a run's result is in
 before its worker acts on it. What does not belong (another campaign, a run not open, a robot
 other than the run's, events over :data:`EVENTS_PER_RUN`) is dropped and counted by kind in
 :attr:`RunInbox.refused`; the first of each kind and run is logged.
+
+Events are judged as they arrive and written in batches, one transaction each: before any
+result or measurement is stored (so every event that came before a run's result is in the
+store when the result is), when the oldest pending one is :data:`EVENT_FLUSH_S` old or
+:data:`EVENT_FLUSH_COUNT` are pending (checked as events arrive), and at
+:meth:`RunInbox.flush` / :meth:`RunInbox.close`. A transaction per event would hold the
+fleet's one ordered subscriber on the store for each of them, and every sample behind it (the
+results the workers wait for) would wait with it.
 """
 
 from __future__ import annotations
@@ -25,6 +33,9 @@ log = logging.getLogger("odocal.coordinator.campaign.runner")
 OPEN_RUN_STATES = ("planned", "running")
 #: Events stored per run; a normal run has a few dozen (lifecycle, ticks, sections).
 EVENTS_PER_RUN = 1000
+#: Pending events are written once the oldest is this old (s) or this many are pending.
+EVENT_FLUSH_S = 0.5
+EVENT_FLUSH_COUNT = 256
 
 
 class RunInbox:
@@ -38,9 +49,30 @@ class RunInbox:
         self._refused_runs: set[tuple[str, str]] = set()  # logged once each, then counted
         self._events_per_run: dict[str, int] = {}
         self._lock = threading.Lock()
+        self._pending: list[tuple[str, bytes, float]] = []  # judged on arrival, not written
+        self._write_lock = threading.Lock()  # one batch at a time, in arrival order
+        self._closed = False
         fleet_bus.on_result.append(self._persist_result)
         fleet_bus.on_event.append(self._persist_event)
         fleet_bus.on_measurement.append(self._persist_measurement)
+
+    def flush(self) -> None:
+        """Write the pending events now (one transaction); a store error is logged and the
+        batch dropped, as a single event's write error was."""
+        with self._write_lock:
+            with self._lock:
+                batch, self._pending = self._pending, []
+            if not batch:
+                return
+            try:
+                self.store.add_events(batch)
+            except Exception:  # noqa: BLE001 - a full store must not stop the bus's thread
+                log.exception("storing %d events failed", len(batch))
+
+    def close(self) -> None:
+        """Write what is pending; from now on every event is written as it comes."""
+        self._closed = True
+        self.flush()
 
     def _belongs(self, run_id: str, robot: str, what: str, states=OPEN_RUN_STATES) -> bool:
         """A message is stored only for a run of this campaign in ``states`` (open: planned or
@@ -61,6 +93,7 @@ class RunInbox:
         return False
 
     def _persist_result(self, msg: bus.RunResult, raw: bytes) -> None:
+        self.flush()  # the run's events before its result
         if self._belongs(msg.run_id, msg.robot_id, "result"):
             self.store.save_result_payload(msg.run_id, raw)
 
@@ -69,13 +102,21 @@ class RunInbox:
             return
         with self._lock:
             n = self._events_per_run[msg.run_id] = self._events_per_run.get(msg.run_id, 0) + 1
-        if n > EVENTS_PER_RUN:
-            with self._lock:
+            if n > EVENTS_PER_RUN:
                 self.refused["event over the per-run cap"] += 1
-            return
-        self.store.add_event(msg.run_id, raw)
+                return
+            now = self.store.now()
+            self._pending.append((msg.run_id, raw, now))
+            full = (
+                self._closed
+                or len(self._pending) >= EVENT_FLUSH_COUNT
+                or now - self._pending[0][2] >= EVENT_FLUSH_S
+            )
+        if full:
+            self.flush()
 
     def _persist_measurement(self, msg: bus.Measurement) -> None:
+        self.flush()
         truth = msg.note in TRUTH_NOTES  # the simulator's: it only scores, and may trail the run
         states = OPEN_RUN_STATES + ("completed",) if truth else OPEN_RUN_STATES
         if not self._belongs(msg.run_id, msg.robot_id, "measurement", states):

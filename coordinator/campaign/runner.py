@@ -164,8 +164,11 @@ class CampaignRunner:
         ]
         for t in threads:
             t.start()
-        for t in threads:
-            t.join()
+        try:
+            for t in threads:
+                t.join()
+        finally:
+            self.inbox.close()  # every event that came is in the store before the results
         if self.store_error is not None:
             raise StoreError(
                 f"campaign {self.cid} stopped: {self.store_error}. Nothing is half-written; "

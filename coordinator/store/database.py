@@ -268,12 +268,29 @@ class Store:
         sql += " ORDER BY robot_id, phase, procedure, ordinal, direction"
         return [RunRow(*r) for r in self._query(sql, args)]
 
+    def now(self) -> float:
+        """The store's clock (unix seconds): what its timestamps are taken from."""
+        return self._clock()
+
     def add_event(self, run_id: str, payload: bytes) -> None:
+        self.add_events([(run_id, payload, self._clock())])
+
+    def add_events(self, events: Sequence[tuple[str, bytes, float]]) -> None:
+        """Append ``(run_id, payload, received_at)`` events in one transaction, each run's in
+        the order given after those it has (``seq`` counts a run's events in arrival order)."""
+        if not events:
+            return
         with self._tx() as db:
-            (n,) = db.execute("SELECT COUNT(*) FROM events WHERE run_id=?", (run_id,)).fetchone()
-            db.execute(
-                "INSERT INTO events VALUES (?, ?, ?, ?)", (run_id, n, self._clock(), payload)
-            )
+            next_seq: dict[str, int] = {}
+            for run_id, payload, received_at in events:
+                seq = next_seq.get(run_id)
+                if seq is None:
+                    sql = "SELECT COUNT(*) FROM events WHERE run_id=?"
+                    (seq,) = db.execute(sql, (run_id,)).fetchone()
+                db.execute(
+                    "INSERT INTO events VALUES (?, ?, ?, ?)", (run_id, seq, received_at, payload)
+                )
+                next_seq[run_id] = seq + 1
 
     def events(self, run_id: str) -> list[bytes]:
         rows = self._query("SELECT payload FROM events WHERE run_id=? ORDER BY seq", (run_id,))

@@ -56,6 +56,7 @@ class Bench:
         ev = msgspec.structs.replace(EVENT, robot_id="A", run_id=self.run_a, detail="sentinel")
         self.put("A", "event", ev)
         assert self.sentinel.wait(10.0), "the sentinel never arrived"
+        self.runner.inbox.flush()  # events are written in batches (RunInbox)
 
     def close(self) -> None:
         self.fb.close()
