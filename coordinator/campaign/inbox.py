@@ -7,13 +7,14 @@ before its worker acts on it. What does not belong (another campaign, a run not 
 other than the run's, events over :data:`EVENTS_PER_RUN`) is dropped and counted by kind in
 :attr:`RunInbox.refused`; the first of each kind and run is logged.
 
-Events are judged as they arrive and written in batches, one transaction each: before any
-result or measurement is stored (so every event that came before a run's result is in the
-store when the result is), when the oldest pending one is :data:`EVENT_FLUSH_S` old or
-:data:`EVENT_FLUSH_COUNT` are pending (checked as events arrive), and at
-:meth:`RunInbox.flush` / :meth:`RunInbox.close`. A transaction per event would hold the
-fleet's one ordered subscriber on the store for each of them, and every sample behind it (the
-results the workers wait for) would wait with it.
+Events are kept as they arrive, then judged and written in batches (one look at the store per
+run, one transaction per batch): before any result or measurement is stored (so every event
+that came before a run's result is in the store when the result is), before the campaign's
+worker changes a run's state (it calls :meth:`RunInbox.flush`), once the oldest pending one
+is :data:`EVENT_FLUSH_S` old or :data:`EVENT_FLUSH_COUNT` are pending (checked as events
+arrive), and at :meth:`RunInbox.close`. A store transaction per event would hold the fleet's
+one ordered subscriber on the store for each of them, and every sample behind it (the results
+the workers wait for) would wait with it.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from collections import Counter
 
 from odocal.coordinator.fleet_bus import FleetBus
 from odocal.coordinator.results.hands_off import TRUTH_NOTES
-from odocal.coordinator.store import Store
+from odocal.coordinator.store import RunRow, Store
 from odocal.schemas import bus
 
 log = logging.getLogger("odocal.coordinator.campaign.runner")
@@ -49,7 +50,7 @@ class RunInbox:
         self._refused_runs: set[tuple[str, str]] = set()  # logged once each, then counted
         self._events_per_run: dict[str, int] = {}
         self._lock = threading.Lock()
-        self._pending: list[tuple[str, bytes, float]] = []  # judged on arrival, not written
+        self._pending: list[tuple[str, str, bytes, float]] = []  # run, robot, payload, time
         self._write_lock = threading.Lock()  # one batch at a time, in arrival order
         self._closed = False
         fleet_bus.on_result.append(self._persist_result)
@@ -57,15 +58,15 @@ class RunInbox:
         fleet_bus.on_measurement.append(self._persist_measurement)
 
     def flush(self) -> None:
-        """Write the pending events now (one transaction); a store error is logged and the
-        batch dropped, as a single event's write error was."""
+        """Judge and write the pending events now (one transaction); a store error is logged
+        and the batch dropped, as a single event's write error was."""
         with self._write_lock:
             with self._lock:
                 batch, self._pending = self._pending, []
             if not batch:
                 return
             try:
-                self.store.add_events(batch)
+                self.store.add_events(self._judged(batch))
             except Exception:  # noqa: BLE001 - a full store must not stop the bus's thread
                 log.exception("storing %d events failed", len(batch))
 
@@ -74,12 +75,33 @@ class RunInbox:
         self._closed = True
         self.flush()
 
+    def _judged(self, batch: list[tuple[str, str, bytes, float]]) -> list[tuple[str, bytes, float]]:
+        """The events of ``batch`` that belong to an open run of their robot, within the
+        per-run cap (one look at the store per run of the batch)."""
+        rows: dict[str, RunRow | None] = {}
+        kept = []
+        for run_id, robot, raw, received_at in batch:
+            if run_id not in rows:
+                rows[run_id] = self.store.run(run_id)
+            if not self._admits(rows[run_id], run_id, robot, "event"):
+                continue
+            with self._lock:
+                n = self._events_per_run[run_id] = self._events_per_run.get(run_id, 0) + 1
+                if n > EVENTS_PER_RUN:
+                    self.refused["event over the per-run cap"] += 1
+                    continue
+            kept.append((run_id, raw, received_at))
+        return kept
+
     def _belongs(self, run_id: str, robot: str, what: str, states=OPEN_RUN_STATES) -> bool:
         """A message is stored only for a run of this campaign in ``states`` (open: planned or
         running) of the robot that sent it (the bus client checked the sender against the key)."""
         if not run_id.startswith(self.cid + "."):
             return False
-        row = self.store.run(run_id)
+        return self._admits(self.store.run(run_id), run_id, robot, what, states)
+
+    def _admits(self, row, run_id: str, robot: str, what: str, states=OPEN_RUN_STATES) -> bool:
+        """:meth:`_belongs` given the run's stored row; a refusal is counted and logged."""
         if row is not None and row.robot_id == robot and row.status in states:
             return True
         with self._lock:
@@ -98,19 +120,15 @@ class RunInbox:
             self.store.save_result_payload(msg.run_id, raw)
 
     def _persist_event(self, msg: bus.RunEvent, raw: bytes) -> None:
-        if not msg.run_id or not self._belongs(msg.run_id, msg.robot_id, "event"):
+        if not msg.run_id or not msg.run_id.startswith(self.cid + "."):
             return
+        now = self.store.now()
         with self._lock:
-            n = self._events_per_run[msg.run_id] = self._events_per_run.get(msg.run_id, 0) + 1
-            if n > EVENTS_PER_RUN:
-                self.refused["event over the per-run cap"] += 1
-                return
-            now = self.store.now()
-            self._pending.append((msg.run_id, raw, now))
+            self._pending.append((msg.run_id, msg.robot_id, raw, now))
             full = (
                 self._closed
                 or len(self._pending) >= EVENT_FLUSH_COUNT
-                or now - self._pending[0][2] >= EVENT_FLUSH_S
+                or now - self._pending[0][3] >= EVENT_FLUSH_S
             )
         if full:
             self.flush()

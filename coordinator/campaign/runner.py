@@ -317,6 +317,7 @@ class CampaignRunner:
             outcome = self._attempt(spec, slot, starts, check)
             if outcome.kind == "completed":
                 return
+            self.inbox.flush()  # the try's events, judged while its run was still open
             if self._stop.is_set():
                 self.bus.stop(spec.robot_id, "coordinator: campaign stopped")
                 self.store.abort_run(spec.run_id, "campaign stopped")
@@ -371,6 +372,7 @@ class CampaignRunner:
             return failed(f"unusable result: {problem}")
         if spec.procedure == "umbmark" and not self._measured(spec):
             return failed("no end-pose measurement")
+        self.inbox.flush()
         if self.store.complete_run(run_id, self.bus_raw(result)):
             self.progress.run_done(rid, run_id)
             self._changed()

@@ -106,3 +106,14 @@ def test_close_writes_what_is_pending_and_later_events_at_once(setup) -> None:
     assert store.events(RUN) == [first]
     second = hooks.event(1)
     assert store.events(RUN) == [first, second]
+
+
+def test_events_are_judged_when_written_so_a_state_change_flushes_first(setup) -> None:
+    store, hooks, inbox, _clock = setup
+    kept = hooks.event(0)
+    inbox.flush()  # what the campaign's worker does before it aborts a try
+    store.abort_run(RUN, "lost")
+    hooks.event(1)  # pending while the run is no longer open: refused when judged
+    inbox.flush()
+    assert store.events(RUN) == [kept]
+    assert inbox.refused["event"] == 1
