@@ -100,7 +100,9 @@ class RunInbox:
             return False
         return self._admits(self.store.run(run_id), run_id, robot, what, states)
 
-    def _admits(self, row, run_id: str, robot: str, what: str, states=OPEN_RUN_STATES) -> bool:
+    def _admits(
+        self, row: RunRow | None, run_id: str, robot: str, what: str, states=OPEN_RUN_STATES
+    ) -> bool:
         """:meth:`_belongs` given the run's stored row; a refusal is counted and logged."""
         if row is not None and row.robot_id == robot and row.status in states:
             return True
