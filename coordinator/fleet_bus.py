@@ -188,6 +188,7 @@ class FleetBus:
                 log.exception("hook %r failed", hook)
 
     def _on_result(self, key: str, data: bytes, encoding: str) -> None:
+        # taken undecoded (like telemetry) so that hooks get the payload as it arrived
         msg = BC.decode_payload(self.decoder, key, data, encoding, bus.RunResult)
         if msg is None:
             return

@@ -237,7 +237,7 @@ class FleetHost:
                     link.to_host += corrupt(data, link.rng, link.loss, link.flip)
                     got.append(link)
         changed = False
-        if any(lk.unplug_at is not None or lk.replug_at is not None for lk in self.links):
+        if self._plugs_due():
             plugged = [lk.plugged for lk in self.links]
             self._schedule()
             changed = plugged != [lk.plugged for lk in self.links]
